@@ -1,0 +1,35 @@
+# What the controller knows about the 2-link / 4-motor rig, and the gains of each law.
+description: Controller side of the Ch.5 experiment. J_j, R_a and the sensor scalings are known;
+  link parameters are estimated (initial estimates 0, Sec. 5.1).
+model:
+  link_model: planar_two_link
+  s1_m: 0.02
+  jacobian_pattern: [[1, -1, 1, -1], [0, 0, -1, 1]]
+  pulley_radius_m: 0.02
+  bias_tension_n: 5.0                  # f_b along the null vector [1,1,1,1] of J_j^T
+  min_tension_n: 2.0                   # no commanded tension below this
+  bias_smoothing_n: 0.2
+  initial_estimates: {}                # all zero, as in Sec. 5.1
+hardware:
+  encoder_cpr: 20000
+  load_cell: {gain_n_per_code: 0.006, zero_code: 400}
+  torque_constant_nm_per_a: 0.0302
+  current_limit_a: 11.0
+laws:
+  pid:                                 # Table 5.1
+    kp: [70, 70]
+    kd: [0.5, 0.1]
+    ki: [5, 5]
+    derivative_cutoff_rad_s: 200
+    source: Table 5.1; derivative filter cut-off chosen (encoder-quantisation noise)
+  feedforward:                         # Table 5.2
+    alpha1: 2.4
+    alpha2: 0.1
+    alpha3: 0.001
+    k: 4
+    Ks: 0.93
+    Gamma: [0.01, 0.05, 0.007, 0.0001, 0.001]
+    source: Table 5.2
+  replay:
+    table: ../../tests/data/replay_bias.csv
+    after_end: hold

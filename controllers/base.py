@@ -1,0 +1,133 @@
+"""The one interface every control law implements, and the registry of laws by YAML name.
+
+A law is a pure object: explicit state (`state()` returns plain arrays), no I/O, no
+clock, no CAN. `step(t, measurement)` is the sampled law used on the bus and in the
+offline loop; time is passed in. Each law documents its continuous-time form and
+the discretisation its `step` uses.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from models.signals import TendonCommand, TendonMeasurement
+from models.tendon import LINK_MODELS, LinkModel, positive_null_vector
+from models.trajectory import Trajectory
+from models.validate import (ConfigError, as_float, as_matrix, as_vector, no_extra_keys,
+                             require)
+
+REGISTRY: dict[str, type["Controller"]] = {}
+
+
+def register(name: str):
+    def deco(cls):
+        cls.registry_name = name
+        REGISTRY[name] = cls
+        return cls
+    return deco
+
+
+def make_controller(name: str, model: "ControllerModel", gains: dict, trajectory: Trajectory,
+                    period_s: float, base_dir=None) -> "Controller":
+    if name not in REGISTRY:
+        raise ConfigError(f"controller: unknown law {name!r} (known: {sorted(REGISTRY)})")
+    return REGISTRY[name](model, gains or {}, trajectory, period_s, base_dir=base_dir)
+
+
+@dataclass
+class ControllerModel:
+    """What a controller knows (or assumes) about the rig: its own estimates, never the
+    virtual rig's true values. J_j, R_a are known exactly in the thesis (1.2)-(1.4)."""
+
+    link_model: LinkModel
+    jj: np.ndarray                 # m x n
+    r_a: np.ndarray                # m
+    bias_tension_n: float          # f_b, scalar along the positive null vector
+    min_tension_n: float           # every commanded tension stays >= this
+    bias_smoothing_n: float        # width of the smooth max (N)
+    null_vector: np.ndarray        # n_b > 0 with J_j^T n_b = 0 (Assumption 1.2)
+    phi_hat0: np.ndarray           # initial link-parameter estimates
+
+    @property
+    def n(self) -> int:
+        return self.jj.shape[1]
+
+    @property
+    def m(self) -> int:
+        return self.jj.shape[0]
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "model") -> "ControllerModel":
+        no_extra_keys(d, {"link_model", "s1_m", "jacobian_pattern", "pulley_radius_m",
+                          "bias_tension_n", "min_tension_n", "bias_smoothing_n",
+                          "initial_estimates", "source"}, where)
+        lm = require(d, "link_model", where, str)
+        if lm not in LINK_MODELS:
+            raise ConfigError(f"{where}.link_model: unknown {lm!r} (known: {sorted(LINK_MODELS)})")
+        link_model = LINK_MODELS[lm]()
+        pattern = as_matrix(require(d, "jacobian_pattern", where), f"{where}.jacobian_pattern",
+                            rows=link_model.n)
+        s1 = as_float(require(d, "s1_m", where), f"{where}.s1_m", positive=True)
+        jj = (s1 * pattern).T
+        m = jj.shape[0]
+        try:
+            nv = positive_null_vector(jj.T)
+        except ValueError as exc:
+            raise ConfigError(f"{where}.jacobian_pattern: {exc}") from None
+        r_a = as_vector(require(d, "pulley_radius_m", where), f"{where}.pulley_radius_m", m, positive=True)
+        est = d.get("initial_estimates", {}) or {}
+        no_extra_keys(est, set(link_model.param_names), f"{where}.initial_estimates")
+        phi0 = np.array([as_float(est.get(p, 0.0), f"{where}.initial_estimates.{p}")
+                         for p in link_model.param_names])
+        fb = as_float(require(d, "bias_tension_n", where), f"{where}.bias_tension_n", nonneg=True)
+        fmin = as_float(d.get("min_tension_n", 0.0), f"{where}.min_tension_n", nonneg=True)
+        if fmin > fb:
+            raise ConfigError(f"{where}.min_tension_n ({fmin}) exceeds bias_tension_n ({fb})")
+        width = as_float(d.get("bias_smoothing_n", 0.2), f"{where}.bias_smoothing_n", positive=True)
+        return cls(link_model=link_model, jj=jj, r_a=r_a, bias_tension_n=fb, min_tension_n=fmin,
+                   bias_smoothing_n=width, null_vector=nv, phi_hat0=phi0)
+
+    def add_bias(self, f: np.ndarray) -> tuple[np.ndarray, float]:
+        """f + lambda n_b with lambda >= f_b and every entry >= f_min (Assumption 1.2).
+
+        lambda = smax(f_b, max_i (f_min - f_i)/n_b,i), smax(x) = w log(sum exp(x/w)) >= max(x):
+        the smooth maximum keeps the result differentiable in f (the backstepping
+        laws differentiate f_d twice) and never below the hard maximum. Adding a
+        multiple of n_b leaves the link torque -J_j^T f unchanged."""
+        need = (self.min_tension_n - f) / self.null_vector
+        x = np.concatenate(([self.bias_tension_n], need))
+        w = self.bias_smoothing_n
+        xm = x.max()
+        lam = xm + w * np.log(np.sum(np.exp((x - xm) / w)))
+        return f + lam * self.null_vector, float(lam)
+
+
+class Controller:
+    """Base class: subclasses implement reset() and step(); state() returns arrays."""
+
+    registry_name = "abstract"
+    gain_keys: set[str] = set()
+
+    def __init__(self, model: ControllerModel, gains: dict, trajectory: Trajectory,
+                 period_s: float, base_dir=None):
+        if trajectory.n != model.n:
+            raise ConfigError(f"trajectory has {trajectory.n} links, controller model has {model.n}")
+        no_extra_keys(gains, self.gain_keys, f"gains.{self.registry_name}")
+        self.model = model
+        self.traj = trajectory
+        self.period_s = float(period_s)
+        self.jj_t_pinv = np.linalg.pinv(model.jj.T)     # [J_j^T]^+ = J_j (J_j^T J_j)^-1 (3.10)
+
+    def reset(self, meas: TendonMeasurement) -> None:
+        raise NotImplementedError
+
+    def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
+        raise NotImplementedError
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def tension_to_torque(self, f: np.ndarray) -> np.ndarray:
+        """Static motor torque for a tendon tension: tau = R_a f (1.3) at rest."""
+        return self.model.r_a * f

@@ -1,0 +1,119 @@
+"""Feed-forward law of Sec. 5.3, registry name `feedforward`: the desired tension (3.10)
+applied as the actuator command, with the velocity-free filter (3.99)-(3.101) and the
+adaptation (3.11) in its implementable form (3.102).
+
+    e = q_d - q                                                          (3.1)
+    w' = (a2 - k a1) e - (a3 + k a2)(w - k e),  w(0) = k e(0)            (3.101)
+    e_f = w - k e                              (3.100), e_f(0) = 0 as (3.3) asks
+    f_d = [J_j^T]^+ (-Y_d phi_hat + k K_s e_f - K_s e)                   (3.10)
+    tau_a = R_a (f_d + lambda n_b)             bias in the null space of J_j^T
+
+Adaptation. (3.11) is phi_hat' = Gamma Y_d^T eta with eta = e' + a1 e + a2 e_f (3.2).
+Integrating the e' part by parts,
+    int_0^t Y_d^T e' ds = Y_d^T(t) e(t) - Y_d^T(0) e(0) - int_0^t Y_d'^T e ds,
+so
+    phi_hat = phi_hat(0) + Gamma [ int Y_d^T (a1 e + a2 e_f) ds
+                                   + Y_d^T(t) e(t) - Y_d^T(0) e(0)
+                                   - int Y_d'^T e ds ].
+(3.102) prints "+ Gamma int Y_d'^T e"; the integration by parts gives the minus sign
+used here (tests/test_controllers.py checks phi_hat against a direct integral of
+Gamma Y_d^T eta along a smooth trajectory).
+
+Continuous form: x_c = [w (n), I_1 (p), I_2 (p)], I_1' = Y_d^T (a1 e + a2 e_f),
+I_2' = Y_d'^T e. Sampled step: w by the exact discretisation of the linear filter
+(3.101) for e held constant over the period; I_1, I_2 by the forward rectangle.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from controllers.base import Controller, register
+from models.signals import TendonCommand, TendonMeasurement
+from models.validate import ConfigError, gain
+
+
+class LinkFilterAdaptation:
+    """The velocity-free filter (3.99)-(3.101) and the adaptation (3.102), shared by the
+    laws that use (3.10)."""
+
+    def __init__(self, gains: dict, where: str, model, period_s: float, jj_t_pinv: np.ndarray):
+        n = model.n
+        p = len(model.link_model.param_names)
+
+        def req(key, size, positive=True):
+            if key not in gains:
+                raise ConfigError(f"{where}.{key}: missing required gain")
+            return gain(gains[key], f"{where}.{key}", size, positive=positive)
+
+        self.a1, self.a2, self.a3 = req("alpha1", n), req("alpha2", n), req("alpha3", n)
+        self.k, self.ks = req("k", n), req("Ks", n)
+        self.gamma = req("Gamma", p, positive=False)
+        self.pinv = jj_t_pinv
+        self.model = model
+        self.T = period_s
+        # w' = -lam w + c e  with lam = a3 + k a2, c = (a2 - k a1) + k lam           (3.101)
+        self.lam = self.a3 + self.k * self.a2
+        self.c = (self.a2 - self.k * self.a1) + self.k * self.lam
+        self.ad = np.exp(-self.lam * period_s)
+        self.bd = (1.0 - self.ad) / self.lam * self.c
+        self.w = np.zeros(n)
+        self.i1 = np.zeros(p)
+        self.i2 = np.zeros(p)
+        self.yd0e0 = np.zeros(p)
+        self.phi0 = model.phi_hat0.copy()
+
+    def reset(self, e0: np.ndarray, yd0: np.ndarray) -> None:
+        self.w = self.k * e0                 # e_f(0) = 0
+        self.i1[:] = 0.0
+        self.i2[:] = 0.0
+        self.yd0e0 = yd0.T @ e0
+
+    def e_f(self, e: np.ndarray) -> np.ndarray:
+        return self.w - self.k * e           # (3.100)
+
+    def phi_hat(self, e: np.ndarray, yd: np.ndarray) -> np.ndarray:
+        return self.phi0 + self.gamma * (self.i1 + yd.T @ e - self.yd0e0 - self.i2)
+
+    def advance(self, e: np.ndarray, ef: np.ndarray, yd: np.ndarray, yd_dot: np.ndarray) -> None:
+        self.i1 = self.i1 + self.T * (yd.T @ (self.a1 * e + self.a2 * ef))
+        self.i2 = self.i2 + self.T * (yd_dot.T @ e)
+        self.w = self.ad * self.w + self.bd * e
+
+    def desired_tension(self, e, ef, yd, phi_hat) -> np.ndarray:
+        """(3.10) without the bias term."""
+        return self.pinv @ (-yd @ phi_hat + self.k * self.ks * ef - self.ks * e)
+
+
+@register("feedforward")
+class FeedForward(Controller):
+    gain_keys = {"alpha1", "alpha2", "alpha3", "k", "Ks", "Gamma", "source"}
+
+    def __init__(self, model, gains, trajectory, period_s, base_dir=None):
+        super().__init__(model, gains, trajectory, period_s)
+        self.filt = LinkFilterAdaptation(gains, "gains.feedforward", model, period_s, self.jj_t_pinv)
+        self.last_phi_hat = model.phi_hat0.copy()
+        self.last_lambda = 0.0
+
+    def _yd(self, t):
+        d = self.traj.eval(t, 3)
+        lm = self.model.link_model
+        return d, lm.regressor(d[0], d[1], d[2]), lm.regressor_dot(d[0], d[1], d[2], d[3])
+
+    def reset(self, meas: TendonMeasurement) -> None:
+        d, yd, _ = self._yd(meas.t)
+        self.filt.reset(d[0] - meas.q, yd)
+
+    def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
+        d, yd, yd_dot = self._yd(t)
+        e = d[0] - meas.q
+        ef = self.filt.e_f(e)
+        phi_hat = self.filt.phi_hat(e, yd)
+        f_d = self.filt.desired_tension(e, ef, yd, phi_hat)
+        f, self.last_lambda = self.model.add_bias(f_d)
+        self.last_phi_hat = phi_hat
+        self.filt.advance(e, ef, yd, yd_dot)
+        return TendonCommand(tau=self.tension_to_torque(f))
+
+    def state(self):
+        return {"w": self.filt.w.copy(), "I1": self.filt.i1.copy(), "I2": self.filt.i2.copy(),
+                "phi_hat": self.last_phi_hat.copy()}

@@ -1,0 +1,210 @@
+"""Experiment configuration: one YAML naming a rig file, a controller file, a bus and a run.
+
+    name: tendon-2link-4motor
+    rig: rigs/tendon-2link-4motor.yaml            # true plant (virtual rig only)
+    controller_file: controllers/tendon-2link-4motor.yaml   # law estimates + gains
+    controller: pid                               # registry name
+    trajectory: {links: [...]}
+    run: {duration_s: 20, period_s: 0.001, pacing: lockstep, ...}
+    bus: {interface: auto}                        # or socketcan/udp_multicast/virtual/remote/...
+
+Relative paths are relative to the file that names them. `--config NAME` also finds
+the experiment files shipped in configs/ (works from a wheel too).
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import yaml
+
+from controllers.base import REGISTRY, ControllerModel
+from drivers.channels import Amplifier, Encoder, LoadCell
+from models.trajectory import Trajectory, trajectory_from_dict
+from models.validate import ConfigError, as_float, as_vector, no_extra_keys, require
+
+PACINGS = ("lockstep", "realtime")
+
+
+def packaged_configs_dir() -> Path:
+    return Path(str(resources.files("configs")))
+
+
+def resolve_config_path(name: str | Path) -> Path:
+    p = Path(name)
+    if p.is_file():
+        return p
+    for cand in (packaged_configs_dir() / p, packaged_configs_dir() / f"{p}.yaml"):
+        if cand.is_file():
+            return cand
+    raise ConfigError(f"config {str(name)!r}: no such file (and no packaged config of that name; "
+                      f"known: {', '.join(sorted(x.stem for x in packaged_configs_dir().glob('*.yaml')))})")
+
+
+def load_yaml(path: Path) -> dict:
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f":{mark.line + 1}:{mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{path}{where}: invalid YAML ({problem})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at top level, got {type(data).__name__}")
+    return data
+
+
+@dataclass
+class RunSettings:
+    duration_s: float = 20.0
+    period_s: float = 0.001
+    pacing: str = "lockstep"
+    command_delay_periods: int = 1
+    watchdog_s: float = 0.05
+    lockstep_timeout_s: float = 10.0
+    startup_timeout_s: float = 30.0
+    sensor_timeout_s: float = 2.0
+
+    @classmethod
+    def from_dict(cls, d: dict, where="run") -> "RunSettings":
+        no_extra_keys(d, set(cls.__dataclass_fields__), where)
+        out = cls()
+        for key in ("duration_s", "period_s", "watchdog_s", "lockstep_timeout_s",
+                    "startup_timeout_s", "sensor_timeout_s"):
+            if key in d:
+                setattr(out, key, as_float(d[key], f"{where}.{key}", positive=True))
+        if "pacing" in d:
+            out.pacing = d["pacing"]
+        if "command_delay_periods" in d:
+            out.command_delay_periods = d["command_delay_periods"]
+        out.validate(where)
+        return out
+
+    def validate(self, where="run") -> None:
+        if self.pacing not in PACINGS:
+            raise ConfigError(f"{where}.pacing: expected one of {PACINGS}, got {self.pacing!r}")
+        if self.command_delay_periods not in (0, 1):
+            raise ConfigError(f"{where}.command_delay_periods: expected 0 or 1, got {self.command_delay_periods!r}")
+        if self.pacing == "realtime" and self.command_delay_periods != 1:
+            raise ConfigError(f"{where}.command_delay_periods: a real-time rig always has one period "
+                              f"of delay; 0 is only possible with pacing lockstep")
+        if self.period_s > 0.1:
+            raise ConfigError(f"{where}.period_s: {self.period_s} s is not a control period (> 0.1 s)")
+
+
+@dataclass
+class Hardware:
+    """The controller's view of the sensors and amplifiers (calibration of the installation)."""
+
+    encoder: Encoder
+    cells: list[LoadCell]
+    amplifier: Amplifier
+
+    @classmethod
+    def from_dict(cls, d: dict, m: int, where="hardware") -> "Hardware":
+        no_extra_keys(d, {"encoder_cpr", "load_cell", "torque_constant_nm_per_a", "current_limit_a",
+                          "source"}, where)
+        cpr = int(as_float(d.get("encoder_cpr", 20000), f"{where}.encoder_cpr", positive=True))
+        cell = d.get("load_cell", {}) or {}
+        no_extra_keys(cell, {"gain_n_per_code", "zero_code", "source"}, f"{where}.load_cell")
+        gains = as_vector(cell.get("gain_n_per_code", 0.006), f"{where}.load_cell.gain_n_per_code", m,
+                          positive=True)
+        zeros = as_vector(cell.get("zero_code", 400), f"{where}.load_cell.zero_code", m, nonneg=True)
+        kt = as_float(d.get("torque_constant_nm_per_a", 0.0302), f"{where}.torque_constant_nm_per_a",
+                      positive=True)
+        imax = as_float(d.get("current_limit_a", 11.0), f"{where}.current_limit_a", positive=True)
+        return cls(Encoder(cpr=cpr), [LoadCell(g, z) for g, z in zip(gains, zeros)],
+                   Amplifier(kt_nm_per_a=kt, i_max_a=imax))
+
+
+@dataclass
+class Experiment:
+    path: Path
+    name: str
+    rig_path: Path
+    rig_dict: dict
+    controller_path: Path
+    law: str
+    laws: dict
+    model: ControllerModel
+    hardware: Hardware
+    trajectory: Trajectory
+    run: RunSettings
+    bus: dict
+    raw: dict = field(repr=False, default_factory=dict)
+
+    def rig_params(self):
+        from virtual_rig.tendon_plant import TendonRigParams
+        p = TendonRigParams.from_dict(self.rig_dict, where=str(self.rig_path))
+        if (p.n, p.m) != (self.model.n, self.model.m):
+            raise ConfigError(f"{self.rig_path}: rig has n={p.n}, m={p.m} but controller file "
+                              f"{self.controller_path} describes n={self.model.n}, m={self.model.m}")
+        return p
+
+    def gains(self, law: str | None = None) -> dict:
+        law = law or self.law
+        if law not in self.laws:
+            raise ConfigError(f"{self.controller_path}: no gains for law {law!r} under 'laws' "
+                              f"(has: {sorted(self.laws)})")
+        return self.laws[law] or {}
+
+    def make_law(self, law: str | None = None):
+        from controllers.base import make_controller
+        law = law or self.law
+        return make_controller(law, self.model, self.gains(law), self.trajectory, self.run.period_s,
+                               base_dir=self.controller_path.parent)
+
+    def with_overrides(self, controller=None, duration=None, pacing=None):
+        exp = copy.copy(self)
+        exp.run = copy.copy(self.run)
+        if controller is not None:
+            if controller not in REGISTRY:
+                raise ConfigError(f"--controller: unknown law {controller!r} (known: {sorted(REGISTRY)})")
+            exp.law = controller
+        if duration is not None:
+            if duration <= 0:
+                raise ConfigError(f"--duration: must be > 0, got {duration}")
+            exp.run.duration_s = float(duration)
+        if pacing is not None:
+            exp.run.pacing = pacing
+            if pacing == "realtime":
+                exp.run.command_delay_periods = 1
+        exp.run.validate("run")
+        return exp
+
+
+def load_experiment(name: str | Path) -> Experiment:
+    path = resolve_config_path(name).resolve()
+    d = load_yaml(path)
+    where = str(path)
+    no_extra_keys(d, {"name", "description", "kind", "rig", "controller_file", "controller",
+                      "trajectory", "run", "bus"}, where)
+    kind = d.get("kind", "tendon")
+    if kind != "tendon":
+        raise ConfigError(f"{where}.kind: unknown rig kind {kind!r} (known: tendon)")
+    rig_path = (path.parent / require(d, "rig", where, str)).resolve()
+    rig_dict = load_yaml(rig_path)
+    ctrl_path = (path.parent / require(d, "controller_file", where, str)).resolve()
+    cdict = load_yaml(ctrl_path)
+    no_extra_keys(cdict, {"description", "model", "hardware", "laws"}, str(ctrl_path))
+    model = ControllerModel.from_dict(require(cdict, "model", str(ctrl_path), dict), f"{ctrl_path}.model")
+    hardware = Hardware.from_dict(cdict.get("hardware", {}) or {}, model.m, f"{ctrl_path}.hardware")
+    laws = require(cdict, "laws", str(ctrl_path), dict)
+    law = require(d, "controller", where, str)
+    if law not in REGISTRY:
+        raise ConfigError(f"{where}.controller: unknown law {law!r} (known: {sorted(REGISTRY)})")
+    traj = trajectory_from_dict(require(d, "trajectory", where, dict), model.n, f"{where}.trajectory")
+    run = RunSettings.from_dict(d.get("run", {}) or {}, f"{where}.run")
+    bus = d.get("bus", {"interface": "auto"}) or {"interface": "auto"}
+    if not isinstance(bus, dict) or "interface" not in bus:
+        raise ConfigError(f"{where}.bus: expected a mapping with an 'interface' key")
+    exp = Experiment(path=path, name=str(d.get("name", path.stem)), rig_path=rig_path, rig_dict=rig_dict,
+                     controller_path=ctrl_path, law=law, laws=laws, model=model, hardware=hardware,
+                     trajectory=traj, run=run, bus=dict(bus), raw=d)
+    return exp

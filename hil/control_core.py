@@ -1,0 +1,135 @@
+"""The controller node's core: frames in -> measurement -> law.step -> command frames out.
+
+No bus and no clock inside the law; the node (hil/control_node.py) and the offline
+loop (hil/offline.py) feed this same object, frame by frame.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from controllers.base import Controller
+from drivers.tendon_rig import SensorAssembler, TendonRigCodec
+from models.signals import TendonMeasurement
+
+CTRL_STATES = {"INIT": 0, "READY": 1, "RUNNING": 2, "DONE": 3, "FAULT": 4, "DRYRUN": 5}
+
+
+class TendonControllerCore:
+    def __init__(self, law: Controller, codec: TendonRigCodec, period_s: float):
+        self.law = law
+        self.codec = codec
+        self.T = float(period_s)
+        self.assembler = SensorAssembler(codec)
+        self.k: int | None = None
+        self.last_counter: int | None = None
+        self.lost_periods = 0
+        self.duplicate_sets = 0
+        self.clamp_counts = np.zeros(codec.layout.m, dtype=int)
+        self.unknown_ids = 0
+        self.rig_state: int | None = None
+        self.rig_watchdog = False
+        self.rec: dict[str, list] = {k: [] for k in
+                                     ("t", "q", "q_d", "e", "theta", "tension", "tau", "tau_requested")}
+        self.compute_s: list[float] = []
+
+    @property
+    def rig_done(self) -> bool:
+        return self.rig_state == 3
+
+    def handle(self, msg) -> list:
+        """Take one received frame; return the frames to send (commands) if a set completed."""
+        dec = self.codec.frames.decode(msg.arbitration_id, bytes(msg.data))
+        if dec is None:
+            self.unknown_ids += 1
+            return []
+        if dec.name == "RIG_Status":
+            if dec.status == "ok":
+                self.rig_state = int(dec.values["State"])
+                self.rig_watchdog = bool(dec.values["WatchdogTripped"])
+            return []
+        got = self.assembler.feed(dec.name, dec.status, dec.counter, dec.values)
+        if got is None:
+            return []
+        counter, q, theta, tension, sat = got
+        if self.k is None:
+            self.k = 0
+        else:
+            gap = (counter - self.last_counter) & 0xF
+            if gap == 0:
+                self.duplicate_sets += 1
+                return []
+            self.lost_periods += gap - 1
+            self.k += gap
+        self.last_counter = counter
+        t = self.k * self.T
+        meas = TendonMeasurement(t=t, q=q, theta=theta, tension=tension, saturated=sat)
+        t0 = time.perf_counter()
+        if self.k == 0:
+            self.law.reset(meas)
+        cmd = self.law.step(t, meas)
+        tau_req = np.asarray(cmd.tau, dtype=float)
+        currents = np.zeros(self.codec.layout.m)
+        for i, tau_i in enumerate(tau_req):
+            currents[i], clamped = self.codec.amp.current_for_torque(float(tau_i))
+            if clamped:
+                self.clamp_counts[i] += 1
+        frames = self.codec.encode_command(counter, currents)
+        self.compute_s.append(time.perf_counter() - t0)
+        q_d = self.law.traj.eval(t, 0)[0]
+        r = self.rec
+        r["t"].append(t)
+        r["q"].append(q)
+        r["q_d"].append(q_d)
+        r["e"].append(q_d - q)
+        r["theta"].append(theta)
+        r["tension"].append(tension)
+        # torque the amplifier will really produce: the set-point code's current
+        r["tau"].append(np.array([self.codec.amp.current(self.codec.amp.code(c))[0] for c in currents])
+                        * self.codec.amp.kt_nm_per_a)
+        r["tau_requested"].append(tau_req)
+        return frames
+
+    def status_frame(self, state: str, deadline_miss: bool = False):
+        return self.codec.message("CTRL_Status", {"State": CTRL_STATES[state],
+                                                  "DeadlineMiss": int(deadline_miss)},
+                                  (self.k or 0) & 0xF)
+
+    def enable_frame(self, enable: bool, clear_fault: bool = False):
+        vals = {f"Enable_{i + 1}": int(enable) for i in range(self.codec.layout.m)}
+        vals["ClearFault"] = int(clear_fault)
+        return self.codec.message("CTRL_AmpEnable", vals, 0)
+
+    def results(self) -> dict[str, np.ndarray]:
+        n, m = self.codec.layout.n, self.codec.layout.m
+        shapes = {"t": (0,), "q": (0, n), "q_d": (0, n), "e": (0, n), "theta": (0, m),
+                  "tension": (0, m), "tau": (0, m), "tau_requested": (0, m)}
+        out = {k: (np.array(v) if v else np.zeros(shapes[k])) for k, v in self.rec.items()}
+        out["compute_s"] = np.array(self.compute_s)
+        return out
+
+    def summary(self) -> dict:
+        res = self.results()
+        e = res["e"]
+        ten = res["tension"]
+        comp = res["compute_s"]
+        return {
+            "law": self.law.registry_name,
+            "periods": int(len(res["t"])),
+            "duration_s": float(res["t"][-1] + self.T) if len(res["t"]) else 0.0,
+            "rms_error_rad": np.sqrt(np.mean(e ** 2, axis=0)).tolist() if len(e) else [],
+            "max_error_rad": np.max(np.abs(e), axis=0).tolist() if len(e) else [],
+            "rms_error_deg": np.degrees(np.sqrt(np.mean(e ** 2, axis=0))).tolist() if len(e) else [],
+            "max_error_deg": np.degrees(np.max(np.abs(e), axis=0)).tolist() if len(e) else [],
+            "min_tension_n": ten.min(axis=0).tolist() if len(ten) else [],
+            "max_tension_n": ten.max(axis=0).tolist() if len(ten) else [],
+            "max_abs_torque_nm": np.abs(res["tau"]).max(axis=0).tolist() if len(ten) else [],
+            "clamp_counts": self.clamp_counts.tolist(),
+            "lost_periods": int(self.lost_periods),
+            "duplicate_sets": int(self.duplicate_sets),
+            "sensor_frames": dict(self.assembler.counts),
+            "unknown_ids": int(self.unknown_ids),
+            "compute_us_p50": float(np.percentile(comp, 50) * 1e6) if len(comp) else None,
+            "compute_us_p99": float(np.percentile(comp, 99) * 1e6) if len(comp) else None,
+        }

@@ -1,0 +1,25 @@
+"""Plain data exchanged between the I/O layer and the control laws (SI units)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class TendonMeasurement:
+    """One sampling period's sensor set as the controller sees it."""
+
+    t: float                      # s, k * period (k from the frames' alive counters)
+    q: np.ndarray                 # rad, link encoders
+    theta: np.ndarray             # rad, motor encoders
+    tension: np.ndarray           # N, load cells
+    saturated: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+
+
+@dataclass
+class TendonCommand:
+    """Motor torques the law asks for (N m); the amplifier layer turns them into current."""
+
+    tau: np.ndarray
+    enable: bool = True

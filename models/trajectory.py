@@ -1,0 +1,121 @@
+"""Desired link trajectories with analytic time derivatives.
+
+Every trajectory of the thesis has the form
+
+    q_d,i(t) = A_i sin(w_i t) (1 - exp(-a_i t^p_i))          (4.10), (5.5), (5.6)
+
+(4.10): A = 0.5 rad, w = 0.5 rad/s, a = 0.3, p = 3 for both links.
+(5.5):  A = 0.5 rad, w = 1.0 rad/s, a = 1.0, p = 3 (link 1).
+(5.6):  A = 0.5 rad, w = 1.5 rad/s, a = 1.0, p = 3 (link 2).
+
+The laws need q_d and several of its derivatives (the feed-forward law needs
+q_d''' through dY_d/dt, the PSFB law differentiates f_d twice, which needs up to
+q_d^(4)); they are computed exactly, not by finite differences:
+
+    g(t) = A sin(w t)          g^(j) = A w^j sin(w t + j pi/2)
+    E(t) = exp(-a t^p)         E^(k) = E P_k(t),  P_0 = 1,
+                               P_{k+1} = P_k' - a p t^(p-1) P_k    (polynomials)
+    h(t) = 1 - E(t)            h^(0) = 1 - E,  h^(k) = -E P_k  (k >= 1)
+    q^(k) = sum_j C(k, j) g^(j) h^(k-j)                     (Leibniz rule)
+
+The functions accept complex `t`, so complex-step differentiation can check them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import comb
+
+import numpy as np
+from numpy.polynomial import polynomial as P
+
+from models.validate import ConfigError, as_float, require
+
+
+@dataclass(frozen=True)
+class SineRamp:
+    """One link's q_d(t) = A sin(w t + phase) (1 - exp(-a t^p)) + offset."""
+
+    amplitude_rad: float
+    omega_rad_s: float
+    ramp_a: float
+    ramp_power: int = 3
+    phase_rad: float = 0.0
+    offset_rad: float = 0.0
+
+    def _ramp_polys(self, order: int) -> list[np.ndarray]:
+        """Coefficients of P_0..P_order (see module docstring)."""
+        p = self.ramp_power
+        # -a p t^(p-1) as a polynomial
+        lead = np.zeros(p)
+        lead[p - 1] = -self.ramp_a * p
+        polys = [np.array([1.0])]
+        for _ in range(order):
+            prev = polys[-1]
+            polys.append(P.polyadd(P.polyder(prev) if len(prev) > 1 else np.array([0.0]),
+                                   P.polymul(lead, prev)))
+        return polys
+
+    def derivatives(self, t, order: int) -> np.ndarray:
+        """[q_d, q_d', ..., q_d^(order)] at time t (t may be complex)."""
+        e = np.exp(-self.ramp_a * t ** self.ramp_power)
+        polys = self._ramp_polys(order)
+        h = [1.0 - e] + [-e * P.polyval(t, polys[k]) for k in range(1, order + 1)]
+        w = self.omega_rad_s
+        g = [self.amplitude_rad * w ** j * np.sin(w * t + self.phase_rad + j * np.pi / 2)
+             for j in range(order + 1)]
+        out = []
+        for k in range(order + 1):
+            out.append(sum(comb(k, j) * g[j] * h[k - j] for j in range(k + 1)))
+        out[0] = out[0] + self.offset_rad
+        return np.array(out)
+
+
+class Trajectory:
+    """A vector of per-link SineRamp trajectories."""
+
+    def __init__(self, links: list[SineRamp]):
+        if not links:
+            raise ValueError("trajectory needs at least one link")
+        self.links = list(links)
+        self.n = len(links)
+
+    def eval(self, t, order: int = 2) -> np.ndarray:
+        """Array of shape (order+1, n): row k is d^k q_d / dt^k."""
+        return np.stack([lk.derivatives(t, order) for lk in self.links], axis=1)
+
+
+def trajectory_from_dict(cfg: dict, n_links: int, where: str = "trajectory") -> Trajectory:
+    """Build a Trajectory from the `trajectory:` section of a config.
+
+    Accepted form::
+
+        trajectory:
+          links:
+            - {amplitude_rad: 0.5, omega_rad_s: 1.0, ramp_a: 1.0, ramp_power: 3}
+            - {amplitude_rad: 0.5, omega_rad_s: 1.5, ramp_a: 1.0, ramp_power: 3}
+    """
+    links = require(cfg, "links", where, list)
+    if len(links) != n_links:
+        raise ConfigError(f"{where}.links: {len(links)} entries, but the rig has {n_links} links")
+    out = []
+    for i, lk in enumerate(links):
+        w = f"{where}.links[{i}]"
+        if not isinstance(lk, dict):
+            raise ConfigError(f"{w}: expected a mapping, got {type(lk).__name__}")
+        known = {"amplitude_rad", "omega_rad_s", "ramp_a", "ramp_power", "phase_rad", "offset_rad"}
+        extra = set(lk) - known
+        if extra:
+            raise ConfigError(f"{w}: unknown key(s) {sorted(extra)}")
+        ramp_power = int(lk.get("ramp_power", 3))
+        if ramp_power < 1:
+            raise ConfigError(f"{w}.ramp_power: must be >= 1, got {ramp_power}")
+        ramp_a = as_float(require(lk, "ramp_a", w), f"{w}.ramp_a")
+        if ramp_a <= 0:
+            raise ConfigError(f"{w}.ramp_a: must be > 0, got {ramp_a}")
+        out.append(SineRamp(
+            amplitude_rad=as_float(require(lk, "amplitude_rad", w), f"{w}.amplitude_rad"),
+            omega_rad_s=as_float(require(lk, "omega_rad_s", w), f"{w}.omega_rad_s"),
+            ramp_a=ramp_a, ramp_power=ramp_power,
+            phase_rad=as_float(lk.get("phase_rad", 0.0), f"{w}.phase_rad"),
+            offset_rad=as_float(lk.get("offset_rad", 0.0), f"{w}.offset_rad")))
+    return Trajectory(out)
