@@ -145,6 +145,8 @@ class TendonPlant:
         self.p = p
         self.n, self.m = p.n, p.m
         self.jjt = p.jj.T.copy()
+        self._fd = p.link_model.friction(p.phi)
+        self._has_coulomb = bool(np.any(p.coulomb))
         self.x = self.initial_state()
 
     def initial_state(self) -> np.ndarray:
@@ -161,25 +163,42 @@ class TendonPlant:
         return self.p.jj @ q + self.p.r_a * th + self.p.l0
 
     def tension(self, x) -> np.ndarray:
-        q, qd, th, thd = self.split(x)
+        n, m = self.n, self.m
         p = self.p
-        l = p.jj @ q + p.r_a * th + p.l0
-        ld = p.jj @ qd + p.r_a * thd
-        f = tendon_force(l, p.s2, p.s3) + p.tendon_damping * ld
-        return np.where(l > 0.0, np.maximum(f, 0.0), 0.0)
+        l = p.jj @ x[:n] + p.r_a * x[2 * n:2 * n + m] + p.l0
+        ld = p.jj @ x[n:2 * n] + p.r_a * x[2 * n + m:]
+        taut = l > 0.0
+        lp = l * taut
+        f = (p.s2 + p.s3 * lp * lp) * lp + p.tendon_damping * ld
+        return np.maximum(f, 0.0) * taut
 
     def deriv(self, x, tau) -> np.ndarray:
         p = self.p
-        q, qd, th, thd = self.split(x)
+        n, m = self.n, self.m
+        q, qd = x[:n], x[n:2 * n]
+        thd = x[2 * n + m:]
         f = self.tension(x)
-        mm = p.link_model.mass_matrix(p.phi, q)
-        rhs = -p.link_model.coriolis_times_qd(p.phi, q, qd) - p.link_model.friction(p.phi) * qd - self.jjt @ f
-        qdd = np.linalg.solve(mm, rhs)
+        lm = p.link_model
+        rhs = -lm.coriolis_times_qd(p.phi, q, qd) - self._fd * qd - self.jjt @ f
+        mm = lm.mass_matrix(p.phi, q)
+        if n == 1:
+            qdd = rhs / mm[0, 0]
+        elif n == 2:                      # closed-form 2x2 solve (hot path)
+            a, b, c, d = mm[0, 0], mm[0, 1], mm[1, 0], mm[1, 1]
+            det = a * d - b * c
+            qdd = np.array([(d * rhs[0] - b * rhs[1]) / det, (a * rhs[1] - c * rhs[0]) / det])
+        else:
+            qdd = np.linalg.solve(mm, rhs)
         fric = p.b_m * thd
-        if np.any(p.coulomb):
+        if self._has_coulomb:
             fric = fric + p.coulomb * np.tanh(thd / p.coulomb_speed)
         thdd = (tau - fric - p.r_a * f) / p.j_m
-        return np.concatenate((qd, qdd, thd, thdd))
+        out = np.empty_like(x)
+        out[:n] = qd
+        out[n:2 * n] = qdd
+        out[2 * n:2 * n + m] = thd
+        out[2 * n + m:] = thdd
+        return out
 
     def step(self, tau, period_s: float) -> None:
         """Advance self.x by one period with tau held constant (zero-order hold)."""

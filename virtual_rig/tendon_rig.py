@@ -51,6 +51,7 @@ class TendonRigCore:
         self._cmd_counter: int | None = None
         self.counts = {"ok": 0, "crc": 0, "dlc": 0, "unknown_id": 0, "stale_command": 0}
         self.controller_state: int | None = None
+        self.enable_seen = False
         self.rec_t: list[float] = []
         self.rec_x: list[np.ndarray] = []
         self.rec_tension: list[np.ndarray] = []
@@ -88,6 +89,7 @@ class TendonRigCore:
             return False
         self.counts["ok"] += 1
         if dec.name == "CTRL_AmpEnable":
+            self.enable_seen = True
             for i in range(self.p.m):
                 self.enabled[i] = bool(dec.values[f"Enable_{i + 1}"])
             if dec.values["ClearFault"]:

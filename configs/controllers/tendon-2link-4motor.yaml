@@ -24,11 +24,11 @@ laws:
     source: Table 5.1; derivative filter cut-off chosen (encoder-quantisation noise)
   feedforward:                         # Table 5.2
     alpha1: 2.4
-    alpha2: 0.1
+    alpha2: 80
     alpha3: 0.001
     k: 4
     Ks: 0.93
-    Gamma: [0.01, 0.05, 0.007, 0.0001, 0.001]
+    Gamma: [0.001, 0.005, 0.0007, 0.00001, 0.0001]
     source: Table 5.2
   replay:
     table: ../../tests/data/replay_bias.csv

@@ -1,0 +1,114 @@
+"""Bus factory over python-can, and the loopback hub used when no vcan0 exists.
+
+The `bus:` section is passed to `can.Bus(**section)`, so every interface python-can
+knows works (socketcan, udp_multicast, virtual, remote, pcan, kvaser, ...).
+`interface: auto` means: socketcan on vcan0 if that interface exists, else a
+python-can-remote hub bound to 127.0.0.1 (started by `hil run`/`hil demo`, or by
+`hil hub` for two terminals), so every frame stays on this machine.
+"""
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+
+from models.validate import ConfigError
+
+
+class BusError(Exception):
+    """A bus that cannot be opened or used (one clear line, exit code 3)."""
+
+
+HUB_HOST = "127.0.0.1"
+DEFAULT_HUB_PORT = 54701
+
+
+def vcan0_exists() -> bool:
+    return Path("/sys/class/net/vcan0").exists()
+
+
+def resolve_auto(bus_cfg: dict, hub_port: int | None = None) -> dict:
+    """Turn `interface: auto` into a concrete section (others are returned unchanged)."""
+    if bus_cfg.get("interface") != "auto":
+        return dict(bus_cfg)
+    if vcan0_exists():
+        return {"interface": "socketcan", "channel": "vcan0"}
+    return {"interface": "remote", "channel": f"ws://{HUB_HOST}:{hub_port or DEFAULT_HUB_PORT}/"}
+
+
+def describe(bus_cfg: dict) -> str:
+    return f"{bus_cfg.get('interface')}:{bus_cfg.get('channel', '')}"
+
+
+def open_bus(bus_cfg: dict) -> can.BusABC:
+    cfg = dict(bus_cfg)
+    if cfg.get("interface") == "auto":
+        cfg = resolve_auto(cfg)
+    iface = cfg.get("interface")
+    if not isinstance(iface, str):
+        raise ConfigError(f"bus.interface: expected a string, got {iface!r}")
+    if iface not in can.VALID_INTERFACES:
+        raise ConfigError(f"bus.interface: unknown python-can interface {iface!r} "
+                          f"(known: {', '.join(sorted(can.VALID_INTERFACES))})")
+    cfg.setdefault("receive_own_messages", False)
+    if iface == "udp_multicast":
+        cfg.setdefault("channel", "239.74.163.2")
+        cfg.setdefault("port", 43113)
+    try:
+        return can.Bus(**cfg)
+    except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise BusError(f"cannot open bus {describe(cfg)}: {msg}") from None
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind((HUB_HOST, 0))
+        return s.getsockname()[1]
+
+
+class LoopbackHub:
+    """A python-can-remote server on 127.0.0.1 whose clients share one `virtual` bus."""
+
+    def __init__(self, port: int | None = None, log_path: Path | None = None):
+        self.port = port or free_port()
+        self.log_path = log_path
+        self.proc: subprocess.Popen | None = None
+
+    def start(self, timeout_s: float = 10.0) -> "LoopbackHub":
+        out = open(self.log_path, "w") if self.log_path else subprocess.DEVNULL
+        self.proc = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "hub",
+                                      "-H", HUB_HOST, "-p", str(self.port)],
+                                     stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     env=dict(os.environ))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise BusError(f"loopback hub exited at start (code {self.proc.returncode}); "
+                               f"is python-can-remote installed?")
+            try:
+                with socket.create_connection((HUB_HOST, self.port), timeout=0.2):
+                    return self
+            except OSError:
+                time.sleep(0.05)
+        self.stop()
+        raise BusError(f"loopback hub did not listen on {HUB_HOST}:{self.port} within {timeout_s} s")
+
+    @property
+    def bus_cfg(self) -> dict:
+        return {"interface": "remote", "channel": f"ws://{HUB_HOST}:{self.port}/"}
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=3)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.proc = None

@@ -1,0 +1,32 @@
+"""Bus load of a configuration from the DBC: worst-case bit-stuffed frame lengths.
+
+Classical CAN, 11-bit id, n data bytes: 47 + 8n bits on the wire (SOF .. IFS), of
+which the 34 + 8n bits from SOF to the end of the CRC are subject to stuffing; the
+worst case adds floor((34 + 8n - 1) / 4) stuff bits (Davis et al. 2007).
+"""
+from __future__ import annotations
+
+from drivers.frames import FrameSet
+from drivers.tendon_rig import DBC_NAME, Layout
+
+
+def frame_bits_worst(dlc: int, extended: bool = False) -> int:
+    if extended:
+        return 67 + 8 * dlc + (54 + 8 * dlc - 1) // 4
+    return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
+
+
+def tendon_busload(n: int, m: int, period_s: float, bitrate: int = 1_000_000):
+    """Rows (name, dlc, bits, rate_hz, bit/s) and the total fraction of the bit rate."""
+    frames = FrameSet(DBC_NAME)
+    lay = Layout(n, m)
+    rows = []
+    for name in lay.sensor_messages + lay.command_messages:
+        c = frames[name]
+        rows.append((name, c.length, frame_bits_worst(c.length), 1.0 / period_s))
+    for name in ("RIG_Status", "CTRL_Status", "CTRL_AmpEnable"):
+        c = frames[name]
+        rows.append((name, c.length, frame_bits_worst(c.length), 1000.0 / c.cycle_time_ms))
+    rows = [(nm, dlc, bits, hz, bits * hz) for nm, dlc, bits, hz in rows]
+    total = sum(r[4] for r in rows)
+    return rows, total / bitrate

@@ -1,0 +1,344 @@
+"""`hil` command line: sim, rig, control, run, busload, demo, hub.
+
+Exit codes: 0 ok, 2 configuration error, 3 bus/node error, 130 interrupted.
+Every user-caused error prints one line `hil: error: ...`; results and frame logs
+written up to that point are kept (files are flushed and closed in `finally`).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from hil.bus import BusError, LoopbackHub, describe, open_bus, resolve_auto
+from hil.config import PACINGS, load_experiment
+from models.validate import ConfigError
+
+
+def _progress(prefix: str):
+    def cb(k, total):
+        print(f"{prefix} t = {k / 1000:.0f} s of {total / 1000:.0f} s" if total >= 1000 else prefix,
+              file=sys.stderr, flush=True)
+    return cb
+
+
+def _experiment(args):
+    exp = load_experiment(args.config)
+    return exp.with_overrides(controller=getattr(args, "controller", None),
+                              duration=getattr(args, "duration", None),
+                              pacing=getattr(args, "pacing", None))
+
+
+def _bus_cfg(args, exp) -> dict:
+    if getattr(args, "bus_json", None):
+        return json.loads(args.bus_json)
+    return resolve_auto(exp.bus)
+
+
+# ----------------------------------------------------------------------------- sim
+def cmd_sim(args) -> int:
+    from hil.offline import run_offline
+    from hil.results import plot_results, write_results
+
+    exp = _experiment(args)
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    rig, ctrl = run_offline(exp, progress=None if args.quiet else _progress(f"[sim {exp.law}]"))
+    wall = time.perf_counter() - t0
+    summary = ctrl.summary()
+    summary.update({"config": str(exp.path), "mode": "offline", "pacing": exp.run.pacing,
+                    "period_s": exp.run.period_s, "wall_s": wall, "rig": rig.summary(),
+                    "deadline_misses": 0})
+    write_results(out, ctrl.results(), summary, rig.truth())
+    plot_results(out, ctrl.results(), f"{exp.name} / {exp.law} (offline)")
+    _print_summary(summary, out)
+    return 0
+
+
+def _print_summary(s: dict, out: Path) -> None:
+    rms = ", ".join(f"{x:.3f}" for x in s["rms_error_deg"])
+    mx = ", ".join(f"{x:.3f}" for x in s["max_error_deg"])
+    print(f"{s['law']}: RMS error [{rms}] deg, max [{mx}] deg, min tension "
+          f"{min(s['min_tension_n']) if s['min_tension_n'] else float('nan'):.2f} N, "
+          f"clamps {s['clamp_counts']} -> {out}")
+
+
+# ----------------------------------------------------------------------------- nodes
+def cmd_rig(args) -> int:
+    from virtual_rig.node import run_rig
+    from virtual_rig.tendon_rig import TendonRigCore
+    from hil.control_node import FrameLog
+    from hil.offline import n_periods
+
+    exp = _experiment(args)
+    params = exp.rig_params()
+    bus_cfg = _bus_cfg(args, exp)
+    core = TendonRigCore(params, exp.run.period_s, delay_periods=exp.run.command_delay_periods,
+                         watchdog_s=exp.run.watchdog_s, lockstep=exp.run.pacing == "lockstep")
+    log = FrameLog(Path(args.log) if args.log else None)
+    bus = open_bus(bus_cfg)
+    err = None
+    try:
+        print(f"[rig] {exp.name} on {describe(bus_cfg)}, {exp.run.pacing}, "
+              f"{exp.run.duration_s:g} s at {1 / exp.run.period_s:g} Hz", file=sys.stderr, flush=True)
+        run_rig(core, bus, n_periods(exp), lockstep=exp.run.pacing == "lockstep",
+                lockstep_timeout_s=exp.run.lockstep_timeout_s, startup_timeout_s=exp.run.startup_timeout_s,
+                progress=_progress("[rig]") if args.progress else None, on_frame=log)
+    except Exception as exc:  # noqa: BLE001 - re-raised below after the files are written
+        err = exc
+        raise
+    finally:
+        bus.shutdown()
+        log.close()
+        if args.out:
+            from hil.results import write_results  # noqa: F401
+            out = Path(args.out)
+            out.mkdir(parents=True, exist_ok=True)
+            import numpy as np
+            np.savez(out / "rig_truth.npz", **core.truth())
+            summ = core.summary()
+            summ["ended"] = "error: " + str(err) if err else "done"
+            (out / "rig.json").write_text(json.dumps(summ, indent=2) + "\n")
+    return 0
+
+
+def cmd_control(args) -> int:
+    from drivers.tendon_rig import TendonRigCodec
+    from hil.control_core import TendonControllerCore
+    from hil.control_node import FrameLog, run_controller
+    from hil.results import plot_results, write_results
+
+    exp = _experiment(args)
+    bus_cfg = _bus_cfg(args, exp)
+    hw = exp.hardware
+    codec = TendonRigCodec(exp.model.n, exp.model.m, hw.encoder, hw.cells, hw.amplifier)
+    core = TendonControllerCore(exp.make_law(), codec, exp.run.period_s)
+    out = Path(args.out) if args.out else None
+    log_path = Path(args.log) if args.log else (out / "frames.log" if out else None)
+    if log_path is not None:
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+    log = FrameLog(log_path)
+    bus = open_bus(bus_cfg)
+    ended = "error"
+    try:
+        print(f"[control] {exp.law} on {describe(bus_cfg)}", file=sys.stderr, flush=True)
+        ended = run_controller(core, bus, duration_s=exp.run.duration_s,
+                               startup_timeout_s=exp.run.startup_timeout_s,
+                               sensor_timeout_s=max(exp.run.sensor_timeout_s,
+                                                    exp.run.lockstep_timeout_s if exp.run.pacing == "lockstep" else 0),
+                               log=log, progress=_progress("[control]") if args.progress else None)
+    finally:
+        try:
+            bus.send(core.enable_frame(False))         # leave the amplifiers disabled
+        except Exception:  # noqa: BLE001 - bus may already be gone; nothing else to do
+            pass
+        bus.shutdown()
+        log.close()
+        if out is not None:
+            summary = core.summary()
+            summary.update({"config": str(exp.path), "mode": "bus", "bus": describe(bus_cfg),
+                            "pacing": exp.run.pacing, "period_s": exp.run.period_s, "ended": ended,
+                            "frames_logged": log.count, "frame_log": str(log_path) if log_path else None,
+                            "deadline_misses": None})
+            write_results(out, core.results(), summary)
+            if len(core.results()["t"]):
+                plot_results(out, core.results(), f"{exp.name} / {exp.law} (bus, {exp.run.pacing})")
+    return 0
+
+
+# ----------------------------------------------------------------------------- run
+def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=None, pacing=None,
+                      bus_cfg: dict | None = None, progress: bool = True, quiet: bool = False) -> dict:
+    """Spawn rig and controller as two processes on one bus; supervise; return the summary."""
+    from hil.results import load_summary, plot_results  # noqa: F401
+
+    exp = load_experiment(exp_path).with_overrides(controller=controller, duration=duration, pacing=pacing)
+    out.mkdir(parents=True, exist_ok=True)
+    hub = None
+    if bus_cfg is None:
+        bus_cfg = resolve_auto(exp.bus)
+        if exp.bus.get("interface") == "auto" and bus_cfg["interface"] == "remote":
+            hub = LoopbackHub(log_path=out / "hub.log").start()
+            bus_cfg = hub.bus_cfg
+    common = ["--config", str(exp.path), "--bus-json", json.dumps(bus_cfg),
+              "--controller", exp.law, "--duration", str(exp.run.duration_s), "--pacing", exp.run.pacing]
+    procs = {}
+    try:
+        ctrl_cmd = [sys.executable, "-m", "hil", "control", *common, "--out", str(out)]
+        rig_cmd = [sys.executable, "-m", "hil", "rig", *common, "--out", str(out)]
+        if progress:
+            rig_cmd.append("--progress")
+        procs["control"] = subprocess.Popen(ctrl_cmd, stdin=subprocess.DEVNULL,
+                                            stderr=subprocess.DEVNULL if quiet else None)
+        procs["rig"] = subprocess.Popen(rig_cmd, stdin=subprocess.DEVNULL,
+                                        stderr=subprocess.DEVNULL if quiet else None)
+        failed = None
+        while any(p.poll() is None for p in procs.values()):
+            for name, p in procs.items():
+                if p.poll() not in (None, 0) and failed is None:
+                    failed = (name, p.returncode)
+            if failed:
+                break
+            time.sleep(0.05)
+        if failed:
+            time.sleep(0.5)                           # let the other node notice and save
+            for p in procs.values():
+                if p.poll() is None:
+                    p.terminate()
+            for p in procs.values():
+                p.wait(timeout=10)
+            raise BusError(f"{failed[0]} process exited with code {failed[1]}; partial results in {out}")
+        for name, p in procs.items():
+            if p.returncode != 0:
+                raise BusError(f"{name} process exited with code {p.returncode}; partial results in {out}")
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        if hub is not None:
+            hub.stop()
+    summary = load_summary(out)
+    rig_json = out / "rig.json"
+    if rig_json.exists():
+        rig = json.loads(rig_json.read_text())
+        summary["rig"] = rig
+        summary["deadline_misses"] = rig.get("missed_command_periods")
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    return summary
+
+
+def cmd_run(args) -> int:
+    out = Path(args.out)
+    bus_cfg = json.loads(args.bus_json) if args.bus_json else None
+    s = run_two_processes(args.config, out, controller=args.controller, duration=args.duration,
+                          pacing=args.pacing, bus_cfg=bus_cfg, progress=True)
+    _print_summary(s, out)
+    print(f"frame log: {s.get('frame_log')}  ({s.get('frames_logged')} frames)")
+    return 0
+
+
+# ----------------------------------------------------------------------------- busload
+def cmd_busload(args) -> int:
+    from hil.busload import tendon_busload
+
+    exp = load_experiment(args.config)
+    bitrate = int(args.bitrate)
+    rows, frac = tendon_busload(exp.model.n, exp.model.m, exp.run.period_s, bitrate)
+    print(f"{exp.name}: n = {exp.model.n} links, m = {exp.model.m} motors, "
+          f"{1 / exp.run.period_s:g} Hz, {bitrate / 1e6:g} Mbit/s, worst-case bit stuffing")
+    print(f"{'message':<18} {'DLC':>3} {'bits':>5} {'rate/Hz':>8} {'kbit/s':>8}")
+    for name, dlc, bits, hz, bps in rows:
+        print(f"{name:<18} {dlc:>3} {bits:>5} {hz:>8.0f} {bps / 1e3:>8.1f}")
+    print(f"bus load: {100 * frac:.1f} % of {bitrate / 1e6:g} Mbit/s (limit for this rig: 60 %)")
+    return 0
+
+
+# ----------------------------------------------------------------------------- demo
+def cmd_demo(args) -> int:
+    out = Path(args.out)
+    laws = ["pid", "feedforward"]
+    rows = []
+    for law in laws:
+        print(f"[demo] {law}: rig and controller as two processes, lock-step, {args.duration:g} s ...",
+              flush=True)
+        t0 = time.perf_counter()
+        s = run_two_processes(args.config, out / law, controller=law, duration=args.duration,
+                              progress=False, quiet=False)
+        rows.append((law, s, time.perf_counter() - t0))
+    print()
+    print(f"{'controller':<12} {'link':>4} {'RMS err [deg]':>14} {'max err [deg]':>14} "
+          f"{'min tension [N]':>16} {'clamps':>7}")
+    for law, s, _ in rows:
+        for i, (r, m) in enumerate(zip(s["rms_error_deg"], s["max_error_deg"])):
+            print(f"{law:<12} {i + 1:>4} {r:>14.3f} {m:>14.3f} {min(s['min_tension_n']):>16.2f} "
+                  f"{sum(s['clamp_counts']):>7}")
+    print()
+    for law, s, wall in rows:
+        print(f"{law}: bus {s['bus']}, {wall:.1f} s wall, plots {out / law}/errors.png, torques.png, "
+              f"tensions.png, frame log {s['frame_log']} ({s['frames_logged']} frames)")
+    return 0
+
+
+def cmd_hub(args) -> int:
+    hub = LoopbackHub(port=args.port).start()
+    print(f"loopback hub on 127.0.0.1:{hub.port}; use  bus: {json.dumps(hub.bus_cfg)}  (Ctrl-C stops)",
+          flush=True)
+    try:
+        while hub.proc is not None and hub.proc.poll() is None:
+            time.sleep(0.5)
+    finally:
+        hub.stop()
+    return 0
+
+
+# ----------------------------------------------------------------------------- main
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="hil", description="psfb-hil: tendon-robot HIL over CAN")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    def common(p, out_required=False):
+        p.add_argument("--config", required=True, help="experiment YAML (path or packaged name)")
+        p.add_argument("--controller", help="law by registry name (overrides the config)")
+        p.add_argument("--duration", type=float, help="run length in s (overrides the config)")
+        p.add_argument("--pacing", choices=PACINGS, help="rig pacing (overrides the config)")
+        p.add_argument("--out", required=out_required, help="output directory")
+        p.add_argument("--bus-json", help=argparse.SUPPRESS)
+
+    p = sub.add_parser("sim", help="offline run: same rig and controller objects, no bus")
+    common(p, out_required=True)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_sim)
+    p = sub.add_parser("rig", help="run the virtual rig node on the configured bus")
+    common(p)
+    p.add_argument("--log", help="also log the frames this node sees")
+    p.add_argument("--progress", action="store_true")
+    p.set_defaults(func=cmd_rig)
+    p = sub.add_parser("control", help="run the controller node on the configured bus")
+    common(p)
+    p.add_argument("--log", help="frame log path (default OUT/frames.log); suffix picks the format")
+    p.add_argument("--progress", action="store_true")
+    p.set_defaults(func=cmd_control)
+    p = sub.add_parser("run", help="spawn rig and controller processes over the bus, write results")
+    common(p, out_required=True)
+    p.set_defaults(func=cmd_run)
+    p = sub.add_parser("busload", help="worst-case bus load of a configuration")
+    p.add_argument("config")
+    p.add_argument("--bitrate", type=float, default=1_000_000)
+    p.set_defaults(func=cmd_busload)
+    p = sub.add_parser("demo", help="Ch.5 experiment with PID and feed-forward over a loopback bus")
+    p.add_argument("--config", default="tendon-2link-4motor")
+    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--duration", type=float, default=20.0)
+    p.set_defaults(func=cmd_demo)
+    p = sub.add_parser("hub", help="start a loopback CAN hub on 127.0.0.1 for two-terminal use")
+    p.add_argument("--port", type=int, default=54701)
+    p.set_defaults(func=cmd_hub)
+    return ap
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main(argv=None) -> int:
+    from virtual_rig.node import RigNodeError
+    from hil.control_node import ControlNodeError
+
+    args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return 2
+    except (BusError, RigNodeError, ControlNodeError) as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("hil: interrupted; files written so far are closed", file=sys.stderr)
+        return 130
