@@ -84,6 +84,10 @@ class FrameSet:
         self.by_name = {m.name: MessageCodec(m) for m in self.db.messages}
         self.by_id = {c.frame_id: c for c in self.by_name.values()}
 
+    def ids_sent_by(self, node: str) -> set[int]:
+        """Arbitration ids the DBC lists as sent by `node` (its own frames)."""
+        return {c.frame_id for c in self.by_name.values() if node in (c.msg.senders or [])}
+
     def __getitem__(self, name: str) -> MessageCodec:
         return self.by_name[name]
 

@@ -112,3 +112,24 @@ class LoopbackHub:
                 self.proc.kill()
                 self.proc.wait()
         self.proc = None
+
+
+# A private network namespace (user + net, no root needed where unprivileged user
+# namespaces are enabled) in which udp_multicast is confined to its own loopback.
+NETNS_SETUP = ("ip link set lo up && ip link set lo multicast on && "
+               "ip route add 224.0.0.0/4 dev lo")
+MULTICAST_BUS = {"interface": "udp_multicast", "channel": "239.74.163.2", "port": 43113}
+
+
+def private_netns_works() -> bool:
+    try:
+        r = subprocess.run(["unshare", "-rn", "sh", "-c", NETNS_SETUP], stdin=subprocess.DEVNULL,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=10)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return r.returncode == 0
+
+
+def in_private_netns(cmd: list[str]) -> list[str]:
+    """`cmd` run inside a fresh user+network namespace whose lo carries multicast."""
+    return ["unshare", "-rn", "sh", "-c", NETNS_SETUP + ' && exec "$@"', "sh", *cmd]

@@ -14,7 +14,8 @@ import sys
 import time
 from pathlib import Path
 
-from hil.bus import BusError, LoopbackHub, describe, open_bus, resolve_auto
+from hil.bus import (MULTICAST_BUS, BusError, LoopbackHub, describe, in_private_netns, open_bus,
+                     private_netns_works, resolve_auto, vcan0_exists)
 from hil.config import PACINGS, load_experiment
 from models.validate import ConfigError
 
@@ -212,13 +213,41 @@ def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=Non
     return summary
 
 
+def supervisor_cmd(config: str, out: Path, law: str | None, duration: float | None,
+                   pacing: str | None, bus_cfg: dict | None) -> list[str]:
+    cmd = [sys.executable, "-m", "hil", "run", "--config", str(config), "--out", str(out)]
+    for flag, val in (("--controller", law), ("--duration", duration), ("--pacing", pacing)):
+        if val is not None:
+            cmd += [flag, str(val)]
+    if bus_cfg is not None:
+        cmd += ["--bus-json", json.dumps(bus_cfg)]
+    return cmd
+
+
+def auto_transport(exp) -> tuple[dict | None, bool]:
+    """For `interface: auto`: (bus section or None for a hub, whether to use a private netns)."""
+    if exp.bus.get("interface") != "auto" or vcan0_exists():
+        return resolve_auto(exp.bus), False
+    if private_netns_works():
+        return dict(MULTICAST_BUS), True
+    return None, False
+
+
 def cmd_run(args) -> int:
     out = Path(args.out)
     bus_cfg = json.loads(args.bus_json) if args.bus_json else None
+    if bus_cfg is None:
+        exp = load_experiment(args.config)
+        bus_cfg, netns = auto_transport(exp)
+        if netns:
+            # re-run this supervisor inside a private namespace: both nodes share its loopback
+            cmd = in_private_netns(supervisor_cmd(args.config, out, args.controller, args.duration,
+                                                  args.pacing, bus_cfg))
+            return subprocess.call(cmd, stdin=subprocess.DEVNULL)
     s = run_two_processes(args.config, out, controller=args.controller, duration=args.duration,
                           pacing=args.pacing, bus_cfg=bus_cfg, progress=True)
     _print_summary(s, out)
-    print(f"frame log: {s.get('frame_log')}  ({s.get('frames_logged')} frames)")
+    print(f"bus {s['bus']}; frame log: {s.get('frame_log')}  ({s.get('frames_logged')} frames)")
     return 0
 
 
@@ -240,27 +269,46 @@ def cmd_busload(args) -> int:
 
 # ----------------------------------------------------------------------------- demo
 def cmd_demo(args) -> int:
+    from hil.results import load_summary
+
     out = Path(args.out)
     laws = ["pid", "feedforward"]
-    rows = []
+    exp = load_experiment(args.config)
+    bus_cfg, netns = auto_transport(exp)
+    where = "a private network namespace (udp_multicast on its loopback)" if netns else \
+        (describe(bus_cfg) if bus_cfg else "a loopback hub on 127.0.0.1")
+    print(f"[demo] {exp.name}: {', '.join(laws)} side by side, each as rig + controller processes, "
+          f"lock-step, {args.duration:g} s, over {where}", flush=True)
+    t0 = time.perf_counter()
+    procs = {}
     for law in laws:
-        print(f"[demo] {law}: rig and controller as two processes, lock-step, {args.duration:g} s ...",
-              flush=True)
-        t0 = time.perf_counter()
-        s = run_two_processes(args.config, out / law, controller=law, duration=args.duration,
-                              progress=False, quiet=False)
-        rows.append((law, s, time.perf_counter() - t0))
+        (out / law).mkdir(parents=True, exist_ok=True)
+        cmd = supervisor_cmd(args.config, out / law, law, args.duration, "lockstep", bus_cfg)
+        if netns:
+            cmd = in_private_netns(cmd)
+        errf = open(out / law / "run.log", "w")
+        procs[law] = (subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=errf, stderr=subprocess.STDOUT), errf)
+    failed = []
+    for law, (p, errf) in procs.items():
+        if p.wait() != 0:
+            failed.append(law)
+        errf.close()
+    wall = time.perf_counter() - t0
+    if failed:
+        raise BusError(f"demo run(s) {failed} failed; see {', '.join(str(out / f / 'run.log') for f in failed)}")
+    rows = [(law, load_summary(out / law)) for law in laws]
     print()
     print(f"{'controller':<12} {'link':>4} {'RMS err [deg]':>14} {'max err [deg]':>14} "
-          f"{'min tension [N]':>16} {'clamps':>7}")
-    for law, s, _ in rows:
+          f"{'min tension [N]':>16} {'max tension [N]':>16} {'clamps':>7}")
+    for law, s in rows:
         for i, (r, m) in enumerate(zip(s["rms_error_deg"], s["max_error_deg"])):
             print(f"{law:<12} {i + 1:>4} {r:>14.3f} {m:>14.3f} {min(s['min_tension_n']):>16.2f} "
-                  f"{sum(s['clamp_counts']):>7}")
+                  f"{max(s['max_tension_n']):>16.2f} {sum(s['clamp_counts']):>7}")
     print()
-    for law, s, wall in rows:
-        print(f"{law}: bus {s['bus']}, {wall:.1f} s wall, plots {out / law}/errors.png, torques.png, "
-              f"tensions.png, frame log {s['frame_log']} ({s['frames_logged']} frames)")
+    for law, s in rows:
+        print(f"{law}: plots {out / law}/errors.png, torques.png, tensions.png; "
+              f"frame log {s['frame_log']} ({s['frames_logged']} frames); summary {out / law}/summary.json")
+    print(f"[demo] done in {wall:.1f} s")
     return 0
 
 

@@ -28,6 +28,7 @@ class TendonControllerCore:
         self.duplicate_sets = 0
         self.clamp_counts = np.zeros(codec.layout.m, dtype=int)
         self.unknown_ids = 0
+        self.own_id_received = 0
         self.rig_state: int | None = None
         self.rig_watchdog = False
         self.rec: dict[str, list] = {k: [] for k in
@@ -130,6 +131,7 @@ class TendonControllerCore:
             "duplicate_sets": int(self.duplicate_sets),
             "sensor_frames": dict(self.assembler.counts),
             "unknown_ids": int(self.unknown_ids),
+            "own_id_frames_received": int(self.own_id_received),
             "compute_us_p50": float(np.percentile(comp, 50) * 1e6) if len(comp) else None,
             "compute_us_p99": float(np.percentile(comp, 99) * 1e6) if len(comp) else None,
         }

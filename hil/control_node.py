@@ -45,6 +45,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
         except can.CanError as exc:
             raise ControlNodeError(f"bus send failed: {exc}") from None
         msg.timestamp = time.time()
+        msg.is_rx = False
         log(msg)
 
     status_every = max(1, int(round(0.01 / core.T)))
@@ -57,6 +58,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     last_rx = time.monotonic()
     total = int(round(duration_s / core.T))
     last_k = -1
+    own_ids = core.codec.frames.ids_sent_by("CTRL")
     while True:
         if stop():
             return "stopped"
@@ -79,6 +81,11 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
         except can.CanError as exc:
             raise ControlNodeError(f"bus receive failed: {exc}") from None
         if msg is None:
+            continue
+        if msg.arbitration_id in own_ids and not msg.is_error_frame:
+            # our own frame echoed back (udp_multicast loops back) or a foreign node
+            # sending with our ids: not logged twice, counted
+            core.own_id_received += 1
             continue
         last_rx = time.monotonic()
         log(msg)

@@ -27,6 +27,7 @@ def _send(bus: can.BusABC, msg: can.Message, on_frame=None) -> None:
         raise RigNodeError(f"bus send failed: {exc}") from None
     if on_frame is not None:
         msg.timestamp = time.time()
+        msg.is_rx = False
         on_frame(msg)
 
 
