@@ -15,7 +15,7 @@ tendons:
   s1_m: 0.02                           # link pulley radius, 40 mm diameter (Sec. 5.1)
   jacobian_pattern: [[1, -1, 1, -1], [0, 0, -1, 1]]   # (5.4): J_j^T = s1 * pattern
   s2_n_per_m: 1550.0                   # (5.1)
-  s3_n_per_m3: 1.48e8                  # (5.1)
+  s3_n_per_m3: 1.48e+8                  # (5.1)
   # Not in the thesis: 0.8 mm steel cable over sheaves has internal/contact losses.
   # 3 N s/m is a plausible cable-plus-sheave damping; it gives the motor-tendon mode
   # (~330-540 rad/s) a damping ratio of about 0.1 and is what makes Table 5.1's PID stable.

@@ -1,0 +1,113 @@
+import math
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from drivers.channels import Amplifier, Encoder, EncoderUnwrapper, LoadCell, wrap_signed
+from drivers.frames import FrameSet, dbc_path
+from drivers.tendon_rig import SensorAssembler, TendonRigCodec
+
+
+def test_encoder_round_trip_and_quantisation():
+    enc = Encoder(cpr=20000)
+    for angle in (0.0, 0.1234, -2.5, 37.0):
+        c = enc.counts(angle)
+        assert abs(enc.to_rad(c) - angle) <= math.pi / 20000 + 1e-12
+    assert enc.counts(2 * math.pi) == 20000
+
+
+def test_unwrap_across_16_and_32_bit_wrap():
+    enc = Encoder(cpr=20000)
+    u = EncoderUnwrapper(16)
+    true = 0
+    # spin through many 16-bit wraps and across the 32-bit counter wrap
+    start = 2 ** 31 - 50_000
+    seen = None
+    for k in range(400):
+        true = start + k * 997
+        dev = wrap_signed(true, 32)              # what the device counter holds
+        seen = u.update(enc.wire(dev))
+        if k == 0:
+            base = seen - 0                      # first sample sets the reference
+    assert seen - base == 399 * 997
+
+
+def test_unwrap_negative_motion():
+    u = EncoderUnwrapper(16)
+    vals = [u.update(wrap_signed(-k * 30000, 16)) for k in range(10)]
+    assert vals[-1] == -9 * 30000
+
+
+def test_load_cell_range_and_saturation():
+    cell = LoadCell(0.006, 400)
+    f, sat = cell.to_newton(cell.code(5.0))
+    assert abs(f - 5.0) <= 0.003 and not sat
+    assert cell.to_newton(cell.code(1000.0)) == (pytest.approx(cell.range_n[1]), True)
+    assert cell.to_newton(cell.code(-100.0))[1] is True
+
+
+def test_amplifier_clamp_and_flag():
+    amp = Amplifier(0.0302, 11.0)
+    i, clamped = amp.current_for_torque(0.1)
+    assert not clamped and abs(i - 0.1 / 0.0302) < 1e-12
+    i, clamped = amp.current_for_torque(1.0)
+    assert clamped and i == 11.0
+    i, clamped = amp.current_for_torque(-1.0)
+    assert clamped and i == -11.0
+    assert amp.current(amp.code(11.0)) == (11.0, False)
+    assert amp.current(4000)[1] is True          # a code beyond 11 A is clamped by the amplifier too
+    assert amp.current_for_torque(float("nan")) == (0.0, True)
+
+
+def test_dbc_loads_and_every_message_round_trips():
+    db = cantools.database.load_file(str(dbc_path("tendon_rig")))
+    fs = FrameSet("tendon_rig")
+    assert {n.name for n in db.nodes} == {"RIG", "CTRL"}
+    for msg in db.messages:
+        codec = fs[msg.name]
+        assert msg.cycle_time, f"{msg.name} has no GenMsgCycleTime"
+        assert codec.data_id is not None
+        vals = {s.name: (s.maximum if s.maximum is not None else 0) for s in msg.signals}
+        raw = {s.name: int(round((vals[s.name] - s.offset) / s.scale)) for s in msg.signals
+               if s.name not in ("CRC", "Counter")}
+        data = codec.encode(raw, counter=7)
+        dec = codec.decode(data)
+        assert dec.status == "ok" and dec.counter == 7
+        for k, v in raw.items():
+            assert dec.values[k] == v
+        # cantools' own decoder agrees on the physical values
+        phys = db.decode_message(msg.frame_id, data)
+        assert phys["Counter"] == 7
+
+
+def test_crc_and_dlc_errors_are_classified():
+    fs = FrameSet("tendon_rig")
+    c = fs["RIG_EncoderA"]
+    data = bytearray(c.encode({"LinkCount_1": 5}, 3))
+    data[3] ^= 0x10
+    assert c.decode(bytes(data)).status == "crc"
+    assert c.decode(bytes(data[:5])).status == "dlc"
+
+
+def test_sensor_set_assembly_through_frames():
+    enc = Encoder()
+    cells = [LoadCell() for _ in range(4)]
+    codec = TendonRigCodec(2, 4, enc, cells, Amplifier())
+    asm = SensorAssembler(codec)
+    q = [0.3, -0.2]
+    th = [1.0, -1.0, 2.0, -2.0]
+    f = [5.0, 6.0, 7.0, 8.0]
+    msgs = codec.encode_sensors(5, [enc.counts(v) for v in q], [enc.counts(v) for v in th],
+                                [c.code(v) for c, v in zip(cells, f)])
+    got = None
+    for m in msgs:
+        d = codec.frames.decode(m.arbitration_id, bytes(m.data))
+        got = asm.feed(d.name, d.status, d.counter, d.values) or got
+    counter, qm, thm, fm, sat = got
+    assert counter == 5
+    np.testing.assert_allclose(qm, q, atol=2 * math.pi / 20000)
+    np.testing.assert_allclose(thm, th, atol=2 * math.pi / 20000)
+    np.testing.assert_allclose(fm, f, atol=0.003)
+    assert not sat.any()

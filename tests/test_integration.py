@@ -1,0 +1,123 @@
+"""Both processes over a real python-can bus: udp_multicast confined to a network
+namespace this test creates (never the root namespace), lock-step equal to offline."""
+import json
+import shutil
+import subprocess
+import sys
+
+import cantools
+import numpy as np
+import pytest
+
+from hil.bus import in_private_netns, private_netns_works, MULTICAST_BUS
+from hil.config import load_experiment
+from hil.offline import run_offline
+
+from conftest import CONFIG, ROOT
+
+pytestmark = pytest.mark.netns
+
+needs_netns = pytest.mark.skipif(not (shutil.which("unshare") and shutil.which("ip") and private_netns_works()),
+                                 reason="cannot create a private network namespace (unshare -rn)")
+
+
+def _hil(*args, netns=False, timeout=240):
+    cmd = [sys.executable, "-m", "hil", *args]
+    if netns:
+        cmd = in_private_netns(cmd)
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+@needs_netns
+@pytest.mark.parametrize("law", ["pid", "feedforward"])
+def test_lockstep_over_udp_multicast_equals_offline(tmp_path, law):
+    out = tmp_path / law
+    r = _hil("run", "--config", str(CONFIG), "--controller", law, "--duration", "1.0",
+             "--out", str(out), "--bus-json", json.dumps(MULTICAST_BUS), netns=True)
+    assert r.returncode == 0, r.stderr
+    bus = np.load(out / "results.npz")
+    exp = load_experiment(CONFIG).with_overrides(controller=law, duration=1.0)
+    rig, ctrl = run_offline(exp)
+    off = ctrl.results()
+    assert len(bus["t"]) == 1000
+    for key in ("t", "q", "q_d", "e", "theta", "tension", "tau", "tau_requested"):
+        assert np.array_equal(bus[key], off[key]), key
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["bus"].startswith("udp_multicast")
+    assert summary["lost_periods"] == 0 and summary["deadline_misses"] == 0
+    # every logged frame decodes with the DBC, as `python -m cantools decode` does
+    db = cantools.database.load_file(str(ROOT / "dbc" / "tendon_rig.dbc"))
+    lines = (out / "frames.log").read_text().splitlines()
+    assert len(lines) >= 4 * 1000
+    for line in lines:
+        frame = line.split()[2]
+        fid, data = frame.split("#")
+        db.decode_message(int(fid, 16), bytes.fromhex(data))
+    r2 = subprocess.run([sys.executable, "-m", "cantools", "decode", str(ROOT / "dbc" / "tendon_rig.dbc")],
+                        input="\n".join(lines[:50]) + "\n", capture_output=True, text=True)
+    assert r2.returncode == 0 and "Unknown frame id" not in r2.stdout and "RIG_EncoderA(" in r2.stdout
+
+
+@needs_netns
+def test_realtime_two_processes_track(tmp_path):
+    """Real-time pacing at 500 Hz (the untuned Python rig cannot yet hold 1 kHz in real
+    time on this 2-core machine; that is the real-time issue's work)."""
+    import yaml
+    cfg = yaml.safe_load(CONFIG.read_text())
+    cfg["rig"] = str(CONFIG.parent / cfg["rig"])
+    cfg["controller_file"] = str(CONFIG.parent / cfg["controller_file"])
+    cfg["run"]["period_s"] = 0.002
+    path = tmp_path / "rt.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "rt"
+    r = _hil("run", "--config", str(path), "--controller", "pid", "--duration", "2.0", "--pacing",
+             "realtime", "--out", str(out), "--bus-json", json.dumps(MULTICAST_BUS), netns=True)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    # behaviour of the pacing, not its quality: every period ran, misses are counted by the
+    # rig, the watchdog did not trip, the loop closed (tracking quality at 1 kHz in real
+    # time is the real-time issue's work; see the closing note of the spine issue)
+    assert s["periods"] == 1000 and s["rig"]["periods"] == 1000
+    assert s["pacing"] == "realtime"
+    assert isinstance(s["deadline_misses"], int) and s["deadline_misses"] < 300
+    assert s["rig"]["watchdog_trips"] == 0
+    assert max(s["max_error_deg"]) < 30.0
+
+
+def test_rig_watchdog_zero_current_when_commands_stop():
+    from hil.offline import make_cores
+    exp = load_experiment(CONFIG).with_overrides(controller="pid", duration=1.0)
+    rig, ctrl = make_cores(exp)
+    rig.handle(ctrl.enable_frame(True))
+    for _ in range(100):
+        for f in rig.sensor_frames():
+            for reply in ctrl.handle(f):
+                rig.handle(reply)
+        rig.advance()
+    assert not rig.watchdog_tripped
+    for _ in range(60):                             # controller silent for 60 ms > 50 ms
+        rig.sensor_frames()
+        rig.advance()
+    assert rig.watchdog_tripped
+    assert np.all(rig.truth()["tau_applied"][-1] == 0.0)
+
+
+def test_cli_errors_are_one_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nrig: [unclosed\n")
+    r = _hil("sim", "--config", str(bad), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "invalid YAML" in r.stderr
+    r = _hil("sim", "--config", str(CONFIG), "--controller", "nope", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "unknown law" in r.stderr and "Traceback" not in r.stderr
+    r = _hil("sim", "--config", "no-such-rig", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "no such file" in r.stderr
+    r = _hil("control", "--config", str(CONFIG), "--bus-json", '{"interface": "socketcan", "channel": "nocan9"}')
+    assert r.returncode == 3 and "cannot open bus" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_busload_of_4_motor_rig_within_60_percent():
+    from hil.busload import tendon_busload
+    _, frac = tendon_busload(2, 4, 0.001)
+    assert frac <= 0.60
+    r = _hil("busload", str(CONFIG))
+    assert r.returncode == 0 and "bus load: 55.8 %" in r.stdout
