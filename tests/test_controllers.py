@@ -110,3 +110,23 @@ def test_adaptation_by_parts_matches_direct_integral():
     yd = exp.model.link_model.regressor(d[0], d[1], d[2])
     by_parts = f.phi_hat(e_of(t), yd) - f.phi0
     np.testing.assert_allclose(by_parts, direct, rtol=2e-3, atol=1e-9)
+
+
+def test_replay_plays_torque_table_with_zero_order_hold(tmp_path):
+    from controllers.base import make_controller
+    exp = load_experiment(CONFIG)
+    table = tmp_path / "tau.csv"
+    table.write_text("t,tau_1,tau_2,tau_3,tau_4\n0.0,0.1,0.2,0.3,0.4\n0.5,-0.1,0,0,0.05\n")
+    law = make_controller("replay", exp.model, {"table": str(table), "after_end": "zero"},
+                          exp.trajectory, 0.001)
+    m0 = _meas(exp, 0.0, [0, 0])
+    law.reset(m0)
+    np.testing.assert_allclose(law.step(0.0, m0).tau, [0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_allclose(law.step(0.499, m0).tau, [0.1, 0.2, 0.3, 0.4])
+    np.testing.assert_allclose(law.step(0.5, m0).tau, [-0.1, 0, 0, 0.05])
+    np.testing.assert_allclose(law.step(0.7, m0).tau, 0.0)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("0.0,0.1,0.2\n")
+    from models.validate import ConfigError
+    with pytest.raises(ConfigError, match="expected t and 4 torques"):
+        make_controller("replay", exp.model, {"table": str(bad)}, exp.trajectory, 0.001)
