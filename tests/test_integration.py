@@ -60,8 +60,10 @@ def test_lockstep_over_udp_multicast_equals_offline(tmp_path, law):
 
 @needs_netns
 def test_realtime_two_processes_track(tmp_path):
-    """Real-time pacing at 500 Hz (the untuned Python rig cannot yet hold 1 kHz in real
-    time on this 2-core machine; that is the real-time issue's work)."""
+    """Real-time pacing at 500 Hz with the open-loop replay law (bias torques from
+    tests/data/replay_bias.csv), so the assertions are about pacing, not loop quality.
+    The untuned Python rig cannot yet hold 1 kHz in real time on this 2-core machine;
+    that is the real-time issue's work."""
     import yaml
     cfg = yaml.safe_load(CONFIG.read_text())
     cfg["rig"] = str(CONFIG.parent / cfg["rig"])
@@ -70,7 +72,7 @@ def test_realtime_two_processes_track(tmp_path):
     path = tmp_path / "rt.yaml"
     path.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "rt"
-    r = _hil("run", "--config", str(path), "--controller", "pid", "--duration", "2.0", "--pacing",
+    r = _hil("run", "--config", str(path), "--controller", "replay", "--duration", "2.0", "--pacing",
              "realtime", "--out", str(out), "--bus-json", json.dumps(MULTICAST_BUS), netns=True)
     assert r.returncode == 0, r.stderr
     s = json.loads((out / "summary.json").read_text())
@@ -81,7 +83,9 @@ def test_realtime_two_processes_track(tmp_path):
     assert s["pacing"] == "realtime"
     assert isinstance(s["deadline_misses"], int) and s["deadline_misses"] < 300
     assert s["rig"]["watchdog_trips"] == 0
-    assert max(s["max_error_deg"]) < 30.0
+    ten = np.load(out / "results.npz")["tension"]
+    late = ten[len(ten) // 2:]                      # after the start-up transient
+    assert late.min() > 2.0 and late.max() < 10.0   # the held bias torques (5-6 N) arrive
 
 
 def test_rig_watchdog_zero_current_when_commands_stop():
