@@ -50,12 +50,13 @@ def cmd_sim(args) -> int:
     t0 = time.perf_counter()
     rig, ctrl = run_offline(exp, progress=None if args.quiet else _progress(f"[sim {exp.law}]"))
     wall = time.perf_counter() - t0
+    res = ctrl.results()
     summary = ctrl.summary()
     summary.update({"config": str(exp.path), "mode": "offline", "pacing": exp.run.pacing,
                     "period_s": exp.run.period_s, "wall_s": wall, "rig": rig.summary(),
                     "deadline_misses": 0})
-    write_results(out, ctrl.results(), summary, rig.truth())
-    plot_results(out, ctrl.results(), f"{exp.name} / {exp.law} (offline)")
+    write_results(out, res, summary, rig.truth())
+    plot_results(out, res, f"{exp.name} / {exp.law} (offline)")
     _print_summary(summary, out)
     return 0
 
@@ -96,7 +97,6 @@ def cmd_rig(args) -> int:
         bus.shutdown()
         log.close()
         if args.out:
-            from hil.results import write_results  # noqa: F401
             out = Path(args.out)
             out.mkdir(parents=True, exist_ok=True)
             import numpy as np
@@ -145,9 +145,10 @@ def cmd_control(args) -> int:
                             "pacing": exp.run.pacing, "period_s": exp.run.period_s, "ended": ended,
                             "frames_logged": log.count, "frame_log": str(log_path) if log_path else None,
                             "deadline_misses": None})
-            write_results(out, core.results(), summary)
-            if len(core.results()["t"]):
-                plot_results(out, core.results(), f"{exp.name} / {exp.law} (bus, {exp.run.pacing})")
+            res = core.results()
+            write_results(out, res, summary)
+            if len(res["t"]):
+                plot_results(out, res, f"{exp.name} / {exp.law} (bus, {exp.run.pacing})")
     return 0
 
 
@@ -155,7 +156,7 @@ def cmd_control(args) -> int:
 def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=None, pacing=None,
                       bus_cfg: dict | None = None, progress: bool = True, quiet: bool = False) -> dict:
     """Spawn rig and controller as two processes on one bus; supervise; return the summary."""
-    from hil.results import load_summary, plot_results  # noqa: F401
+    from hil.results import load_summary
 
     exp = load_experiment(exp_path).with_overrides(controller=controller, duration=duration, pacing=pacing)
     out.mkdir(parents=True, exist_ok=True)

@@ -23,12 +23,27 @@ The functions accept complex `t`, so complex-step differentiation can check them
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from math import comb
 
 import numpy as np
 from numpy.polynomial import polynomial as P
 
 from models.validate import ConfigError, as_float, require
+
+
+@lru_cache(maxsize=64)
+def _ramp_polys(ramp_a: float, power: int, order: int) -> tuple[np.ndarray, ...]:
+    """Coefficients of P_0..P_order (see module docstring); they do not depend on t,
+    so they are computed once per (a, p, order) instead of on every call."""
+    lead = np.zeros(power)
+    lead[power - 1] = -ramp_a * power               # -a p t^(p-1)
+    polys = [np.array([1.0])]
+    for _ in range(order):
+        prev = polys[-1]
+        polys.append(P.polyadd(P.polyder(prev) if len(prev) > 1 else np.array([0.0]),
+                               P.polymul(lead, prev)))
+    return tuple(polys)
 
 
 @dataclass(frozen=True)
@@ -42,18 +57,8 @@ class SineRamp:
     phase_rad: float = 0.0
     offset_rad: float = 0.0
 
-    def _ramp_polys(self, order: int) -> list[np.ndarray]:
-        """Coefficients of P_0..P_order (see module docstring)."""
-        p = self.ramp_power
-        # -a p t^(p-1) as a polynomial
-        lead = np.zeros(p)
-        lead[p - 1] = -self.ramp_a * p
-        polys = [np.array([1.0])]
-        for _ in range(order):
-            prev = polys[-1]
-            polys.append(P.polyadd(P.polyder(prev) if len(prev) > 1 else np.array([0.0]),
-                                   P.polymul(lead, prev)))
-        return polys
+    def _ramp_polys(self, order: int) -> tuple[np.ndarray, ...]:
+        return _ramp_polys(self.ramp_a, self.ramp_power, order)
 
     def derivatives(self, t, order: int) -> np.ndarray:
         """[q_d, q_d', ..., q_d^(order)] at time t (t may be complex)."""
