@@ -1,6 +1,7 @@
 """`hil` command line: sim, rig, control, run, busload, demo, hub.
 
-Exit codes: 0 ok, 2 configuration error, 3 bus/node error, 130 interrupted.
+Exit codes: 0 ok, 2 configuration error, 3 bus/node error, 4 a continuous run diverged,
+130 interrupted.
 Every user-caused error prints one line `hil: error: ...`; results and frame logs
 written up to that point are kept (files are flushed and closed in `finally`).
 """
@@ -47,6 +48,8 @@ def cmd_sim(args) -> int:
 
     exp = _experiment(args)
     out = Path(args.out)
+    if args.continuous:
+        return _sim_continuous(exp, out, args)
     t0 = time.perf_counter()
     rig, ctrl = run_offline(exp, progress=None if args.quiet else _progress(f"[sim {exp.law}]"))
     wall = time.perf_counter() - t0
@@ -59,6 +62,28 @@ def cmd_sim(args) -> int:
     plot_results(out, res, f"{exp.name} / {exp.law} (offline)")
     _print_summary(summary, out)
     return 0
+
+
+def _sim_continuous(exp, out: Path, args) -> int:
+    from hil.continuous import plot_estimates, run_continuous
+    from hil.gain_report import gain_report
+    from hil.results import plot_results, write_results
+
+    report = gain_report(exp)
+    print("\n".join(report))
+    res, summary = run_continuous(exp)
+    summary["gain_report"] = report
+    write_results(out, res, summary)
+    title = f"{exp.name} / {exp.law} (continuous)"
+    plot_results(out, res, title)
+    plot_estimates(out, res, title, exp.model.link_model.param_names)
+    rms = ", ".join(f"{x:.4f}" for x in summary["rms_error_deg"])
+    mx = ", ".join(f"{x:.3f}" for x in summary["max_error_deg"])
+    print(f"{summary['law']} (continuous, {summary['method']}): {summary['status']} at t = "
+          f"{summary['t_end_s']:.3f} s; RMS error [{rms}] deg, max [{mx}] deg; peak tension "
+          f"{max(summary['max_tension_n']):.1f} N, peak torque {max(summary['max_abs_torque_nm']):.3f} N m "
+          f"({max(summary['peak_current_a']):.1f} A of {summary['current_limit_a']:.0f} A) -> {out}")
+    return 0 if summary["status"] == "ok" else 4
 
 
 def _print_summary(s: dict, out: Path) -> None:
@@ -341,6 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="offline run: same rig and controller objects, no bus")
     common(p, out_required=True)
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--continuous", action="store_true",
+                   help="integrate plant and law states together (solve_ivp), no sampling")
     p.set_defaults(func=cmd_sim)
     p = sub.add_parser("rig", help="run the virtual rig node on the configured bus")
     common(p)

@@ -179,17 +179,29 @@ class Experiment:
         return exp
 
 
+def deep_merge(base: dict, over: dict) -> dict:
+    """base with over's keys replaced recursively (mappings merged, everything else replaced)."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def load_experiment(name: str | Path) -> Experiment:
     path = resolve_config_path(name).resolve()
     d = load_yaml(path)
     where = str(path)
     no_extra_keys(d, {"name", "description", "kind", "rig", "controller_file", "controller",
-                      "trajectory", "run", "bus"}, where)
+                      "trajectory", "run", "bus", "rig_overrides", "continuous"}, where)
     kind = d.get("kind", "tendon")
     if kind != "tendon":
         raise ConfigError(f"{where}.kind: unknown rig kind {kind!r} (known: tendon)")
     rig_path = (path.parent / require(d, "rig", where, str)).resolve()
     rig_dict = load_yaml(rig_path)
+    if d.get("rig_overrides") is not None:
+        if not isinstance(d["rig_overrides"], dict):
+            raise ConfigError(f"{where}.rig_overrides: expected a mapping")
+        rig_dict = deep_merge(rig_dict, d["rig_overrides"])
     ctrl_path = (path.parent / require(d, "controller_file", where, str)).resolve()
     cdict = load_yaml(ctrl_path)
     no_extra_keys(cdict, {"description", "model", "hardware", "laws"}, str(ctrl_path))

@@ -15,6 +15,11 @@ class TendonMeasurement:
     theta: np.ndarray             # rad, motor encoders
     tension: np.ndarray           # N, load cells
     saturated: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    # Velocities exist only in a continuous-time simulation (`hil sim --continuous`), where
+    # the full-state law (FSFB, Ch.2) is given the plant's true q' and theta'. On the bus
+    # they are None and a law that needs them estimates them from encoder counts.
+    qd: np.ndarray | None = None          # rad/s
+    theta_d: np.ndarray | None = None     # rad/s
 
 
 @dataclass

@@ -10,6 +10,10 @@ model:
   min_tension_n: 2.0                   # no commanded tension below this
   bias_smoothing_n: 0.2
   initial_estimates: {}                # all zero, as in Sec. 5.1
+  tendon_curve:                        # (5.1); what the model-based laws assume (issue: calibration)
+    s2_n_per_m: 1550.0
+    s3_n_per_m3: 1.48e+8
+    source: (5.1)
 hardware:
   encoder_cpr: 20000
   load_cell: {gain_n_per_code: 0.006, zero_code: 400}
@@ -30,6 +34,20 @@ laws:
     Ks: 0.93
     Gamma: [0.001, 0.005, 0.0007, 0.00001, 0.0001]
     source: Table 5.2
+  psfb:                                # Table 5.4
+    alpha1: 12
+    alpha2: 0.9
+    alpha3: 0.01
+    k: 3.9
+    Ks: 1.15
+    Kf: 0.01
+    KL: 0.35
+    kf1: 0.003
+    kf2: 0.01
+    Gamma: [0.1, 0.3, 0.01, 0.01, 0.01]
+    Gamma1: 1.0e-6
+    Gamma2: 1.0e-6
+    source: Table 5.4 (kf1 = 0.003, kf2 = 0.01 where the printed table repeats itself)
   replay:
     table: ../../tests/data/replay_bias.csv
     after_end: hold

@@ -1,0 +1,277 @@
+"""Adaptive partial-state-feedback law of Sec. 3.1 (Theorem 3.1), registry name `psfb`.
+
+Measured: link angles q, motor angles theta, tendon tensions f_t. Not measured: any
+velocity. Uncertain: link parameters phi_r, actuator J, B. Known: J_j (constant),
+R_a, the tendon curve f_t(l) (5.1). The derivation of every term, with equation
+numbers, is in docs/psfb.md; the short version:
+
+    e = q_d - q, e_f = w - k e,  w' = (a2 - k a1) e - (a3 + k a2) e_f       (3.99)-(3.101)
+    phi_hat_r = phi_r(0) + Gamma[I_1 + Y_d^T e - Y_d(0)^T e(0) - I_2]       (3.102)
+    f_d = smax_bias( [J_j^T]^+ (-Y_d phi_hat_r + k K_s e_f - K_s e) )          (3.10)
+    filters eps_0, eps_1, eps_2, v_0                                         (3.27)-(3.30)
+    eta_f = f_t(l) - f_d                                                     (3.8)
+    W_1 = [diag(G (J_j(q_d' + a1 e + a2 e_f) + R_a eps_02) - F_0),
+           diag(-G R_a (eps_12 + theta))],  phi_1 = [J; B]                   (3.44)
+    u_L = Lambda(-K_f eta_f - W_1 phi_hat_1 + G R_a^2 eps_22)                 (3.48)
+    eta_L = v_02 - u_L                                                       (3.46)
+    tau_a = -K_L eta_L - Omega_2 - W_2 phi_hat_2 - (G R_a) eta_f             (3.55)
+    phi_hat_1' = Gamma_1 W_1^T eta_f,  phi_hat_2' = Gamma_2 W_2^T eta_L      (3.51), (3.57)
+
+with G = diag(df_t/dl), F_0 the measurable part of f_d' (f_d' = F_0 + F_1 eta), and
+Omega_2, W_2 = [diag(D (eps_12 + theta)), diag(-D (v_02 - R_a eps_22))], phi_2 = [B/J; 1/J]
+built from directional derivatives of u_L (D = du_L/dtheta along theta' with
+l' = R_a theta'): u_L is differentiated by complex step, which is exact to rounding
+(no finite difference of a signal is ever taken).
+
+l is not measured: it follows from the measured tension by inverting (5.1) on the taut
+branch (a slack tendon, f = 0, gives l = 0, where G = s2 > 0 keeps Lambda finite).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from controllers.base import register
+from controllers.continuous import ContinuousLaw, StateLayout, complex_step
+from controllers.feedforward import LinkFilterAdaptation
+from models.signals import TendonMeasurement
+from models.tendon import tendon_elongation
+from models.validate import ConfigError, as_float, gain
+
+CS_H = 1e-30
+
+
+def actuator_filter_matrix(kf1: float, kf2: float, m: int) -> np.ndarray:
+    """A_0 of (3.24)."""
+    eye, zero = np.eye(m), np.zeros((m, m))
+    return np.block([[-kf1 * eye, eye], [-kf2 * eye, zero]])
+
+
+@register("psfb")
+class PSFB(ContinuousLaw):
+    gain_keys = {"alpha1", "alpha2", "alpha3", "k", "Ks", "Gamma", "Kf", "KL", "kf1", "kf2",
+                 "Gamma1", "Gamma2", "phi1_hat0", "phi2_hat0", "proof", "source"}
+
+    def __init__(self, model, gains, trajectory, period_s, base_dir=None):
+        super().__init__(model, gains, trajectory, period_s, base_dir=base_dir)
+        where = f"gains.{self.registry_name}"
+        self.link = LinkFilterAdaptation(gains, where, model, period_s, self.jj_t_pinv)
+        self.s2, self.s3 = model.need_tendon_curve(self.registry_name)
+        n, m = model.n, model.m
+        p = len(model.link_model.param_names)
+
+        def req(key, size):
+            if key not in gains:
+                raise ConfigError(f"{where}.{key}: missing required gain")
+            return gain(gains[key], f"{where}.{key}", size)
+
+        self.kf = req("Kf", m)
+        self.kl = req("KL", m)
+        self.kf1 = as_float(gains.get("kf1"), f"{where}.kf1", positive=True) if "kf1" in gains else None
+        self.kf2 = as_float(gains.get("kf2"), f"{where}.kf2", positive=True) if "kf2" in gains else None
+        if self.kf1 is None or self.kf2 is None:
+            raise ConfigError(f"{where}: missing required gains kf1, kf2 (filter (3.24))")
+        self.gamma1 = req("Gamma1", 2 * m)
+        self.gamma2 = req("Gamma2", 2 * m)
+        self.phi1_0 = gain(gains.get("phi1_hat0", 0.0), f"{where}.phi1_hat0", 2 * m, positive=False)
+        self.phi2_0 = gain(gains.get("phi2_hat0", 0.0), f"{where}.phi2_hat0", 2 * m, positive=False)
+        self.proof = gains.get("proof", {}) or {}
+        self.layout = StateLayout([("w", n), ("I1", p), ("I2", p), ("eps0", 2 * m),
+                                   ("eps1", 2 * m), ("eps2", 2 * m), ("v0", 2 * m),
+                                   ("phi1", 2 * m), ("phi2", 2 * m)])
+        self.a0 = actuator_filter_matrix(self.kf1, self.kf2, m)
+        eye, zero = np.eye(m), np.zeros((m, m))
+        lk = self.link
+        self.declare_linear("w", np.diag(-lk.lam), np.diag(lk.c))
+        self.declare_linear("eps0", self.a0, np.vstack([self.kf1 * eye, self.kf2 * eye]))
+        self.declare_linear("eps1", self.a0, np.vstack([eye, zero]))
+        self.declare_linear("eps2", self.a0, np.vstack([zero, eye]))
+        self.declare_linear("v0", self.a0, np.vstack([zero, eye]))
+        self.yd0e0 = np.zeros(p)
+        self.last: dict[str, np.ndarray] = {}
+
+    # ------------------------------------------------------------------ pieces
+    def _traj(self, t):
+        """q_d and 4 derivatives (row k = d^k q_d/dt^k), Y_d, Y_d'. The laws take rows
+        0..3 as the argument `d`; a complex step along t is then d + i h d[1:5]
+        (first-order Taylor, exact for the complex step), so the trajectory is evaluated
+        once per instant, in real arithmetic."""
+        dd = self.traj.eval(t, 4)
+        lm = self.model.link_model
+        return dd, lm.regressor(dd[0], dd[1], dd[2]), lm.regressor_dot(dd[0], dd[1], dd[2], dd[3])
+
+    def desired_tension(self, d, e, ef, phr):
+        """f_d of (3.10) with the smooth null-space bias, and F_0, the part of f_d' that is
+        known (f_d' = F_0 + F_1 eta, docs/psfb.md (D.3)). Complex-safe; d = [q_d .. q_d^(3)]."""
+        lk = self.link
+        lm = self.model.link_model
+        yd = lm.regressor(d[0], d[1], d[2])
+        ydd = lm.regressor_dot(d[0], d[1], d[2], d[3])
+        a = self.jj_t_pinv @ (-yd @ phr + lk.k * lk.ks * ef - lk.ks * e)
+        a_dot0 = self.jj_t_pinv @ (-ydd @ phr + lk.k * lk.ks * (-lk.a3 * ef + lk.a2 * e)
+                                   - lk.ks * (-lk.a1 * e - lk.a2 * ef))
+        f_d, _ = self.model.add_bias(a)
+        f0 = a_dot0 + self.model.null_vector * self._bias_grad(a) @ a_dot0
+        return f_d, f0
+
+    def _bias_grad(self, a):
+        """Gradient of the bias multiplier lambda(a) of ControllerModel.add_bias."""
+        mdl = self.model
+        x = np.concatenate(([mdl.bias_tension_n], (mdl.min_tension_n - a) / mdl.null_vector))
+        w = mdl.bias_smoothing_n
+        z = np.exp((x - x.real.max()) / w)
+        s = z / np.sum(z)
+        return -s[1:] / mdl.null_vector
+
+    def phi_hat_r(self, e, yd, xs):
+        lk = self.link
+        return lk.phi0 + lk.gamma * (xs["I1"] + yd.T @ e - self.yd0e0 - xs["I2"])
+
+    def first_step(self, d, e, ef, phr, ph1, l, th, e02, e12, e22):
+        """u_L (3.48) and the pieces of the first backstepping step. Complex-safe."""
+        lk, m = self.link, self.model.m
+        f_d, f0 = self.desired_tension(d, e, ef, phr)
+        g = self.s2 + 3.0 * self.s3 * l * l
+        ft = (self.s2 + self.s3 * l * l) * l
+        eta_f = ft - f_d
+        ra = self.model.r_a
+        c1 = g * (self.model.jj @ (d[1] + lk.a1 * e + lk.a2 * ef) + ra * e02) - f0
+        c2 = -g * ra * (e12 + th)
+        w1phi = ph1[:m] * c1 + ph1[m:] * c2
+        u_l = (-self.kf * eta_f - w1phi + g * ra * ra * e22) / (g * ra)
+        return u_l, eta_f, c1, c2, g, f_d
+
+    def _args(self, t, xc, meas):
+        xs = self.layout.split(xc)
+        lk, m = self.link, self.model.m
+        d, yd, ydd = self._traj(t)
+        e = d[0] - meas.q
+        ef = xs["w"] - lk.k * e
+        phr = self.phi_hat_r(e, yd, xs)
+        l = tendon_elongation(meas.tension, self.s2, self.s3)
+        args = dict(d=d[:4], e=e, ef=ef, phr=phr, ph1=xs["phi1"], l=l, th=np.asarray(meas.theta, float),
+                    e02=xs["eps0"][m:], e12=xs["eps1"][m:], e22=xs["eps2"][m:])
+        return xs, d, yd, ydd, args
+
+    def eps_dot(self, xs, theta, tension):
+        m = self.model.m
+        e0, e1, e2 = xs["eps0"], xs["eps1"], xs["eps2"]
+        d0 = self.a0 @ e0 + np.concatenate([self.kf1 * theta, self.kf2 * theta])
+        d1 = self.a0 @ e1 + np.concatenate([theta, np.zeros(m)])
+        d2 = self.a0 @ e2 + np.concatenate([np.zeros(m), tension])
+        return d0, d1, d2
+
+    def evaluate(self, t, xc, meas):
+        """Everything the law computes at one instant (u = tau_a and the signals)."""
+        lk, m, ra = self.link, self.model.m, self.model.r_a
+        xs, d, yd, ydd, args = self._args(t, xc, meas)
+        e, ef = args["e"], args["ef"]
+        # D = d u_L / d theta along theta' (l' = R_a theta'): one complex step, diagonal
+        (u_l, eta_f, c1, c2, g, f_d), du = complex_step(
+            self.first_step, args, {"l": ra, "th": np.ones(m)}, CS_H)
+        dd = du[0]
+        ph1_dot = self.gamma1 * np.concatenate([c1 * eta_f, c2 * eta_f])
+        d0, d1, d2 = self.eps_dot(xs, args["th"], np.asarray(meas.tension, float))
+        known = {"d": d[1:5], "e": -lk.a1 * e - lk.a2 * ef, "ef": -lk.a3 * ef + lk.a2 * e,
+                 "ph1": ph1_dot, "l": self.model.jj @ (d[1] + lk.a1 * e + lk.a2 * ef),
+                 "e02": d0[m:], "e12": d1[m:], "e22": d2[m:]}
+        _, dk = complex_step(self.first_step, args, known, CS_H)
+        v01, v02 = xs["v0"][:m], xs["v0"][m:]
+        omega2 = -self.kf2 * v01 - dk[0] - dd * args["e02"]
+        w2a = dd * (args["e12"] + args["th"])
+        w2b = -dd * (v02 - ra * args["e22"])
+        ph2 = xs["phi2"]
+        eta_l = v02 - u_l
+        tau = -self.kl * eta_l - omega2 - (ph2[:m] * w2a + ph2[m:] * w2b) - g * ra * eta_f
+        return dict(xs=xs, d=d, yd=yd, ydd=ydd, args=args, u_l=u_l, eta_f=eta_f, eta_l=eta_l,
+                    c1=c1, c2=c2, g=g, f_d=f_d, dd=dd, omega2=omega2, w2a=w2a, w2b=w2b,
+                    ph1_dot=ph1_dot, eps_dot=(d0, d1, d2), tau=tau)
+
+    # ------------------------------------------------------------------ ContinuousLaw
+    def initial_state(self, t0, meas: TendonMeasurement) -> np.ndarray:
+        lk, m = self.link, self.model.m
+        d, yd, _ = self._traj(t0)
+        e0 = d[0] - meas.q
+        th = np.asarray(meas.theta, float)
+        x = self.layout.zeros()
+        xs = self.layout.split(x)
+        xs["w"][:] = lk.k * e0                       # e_f(0) = 0 (3.3)
+        self.yd0e0 = yd.T @ e0
+        # r_hat(0) = r(0) for a rig at rest, whatever J and B are (docs/psfb.md, S.1):
+        # eps_01 = theta(0) gives r_hat_1 = theta; eps_12 = -theta(0) gives
+        # r_hat_2 = J^-1 B theta(0) = r_2(0).
+        xs["eps0"][:m] = th
+        xs["eps1"][m:] = -th
+        xs["phi1"][:] = self.phi1_0
+        xs["phi2"][:] = self.phi2_0
+        return x
+
+    def deriv_from(self, ev, meas, u) -> np.ndarray:
+        lk, m = self.link, self.model.m
+        xs, args = ev["xs"], ev["args"]
+        e, ef = args["e"], args["ef"]
+        out = self.layout.zeros()
+        o = self.layout.split(out)
+        o["w"][:] = -lk.lam * xs["w"] + lk.c * e
+        o["I1"][:] = ev["yd"].T @ (lk.a1 * e + lk.a2 * ef)
+        o["I2"][:] = ev["ydd"].T @ e
+        d0, d1, d2 = ev["eps_dot"]
+        o["eps0"][:], o["eps1"][:], o["eps2"][:] = d0, d1, d2
+        o["v0"][:] = self.a0 @ xs["v0"] + np.concatenate([np.zeros(m), u])
+        o["phi1"][:] = ev["ph1_dot"]
+        o["phi2"][:] = self.gamma2 * np.concatenate([ev["w2a"] * ev["eta_l"], ev["w2b"] * ev["eta_l"]])
+        return out
+
+    def output(self, t, xc, meas):
+        return self.evaluate(t, xc, meas)["tau"]
+
+    def deriv(self, t, xc, meas, u):
+        return self.deriv_from(self.evaluate(t, xc, meas), meas, u)
+
+    def dynamics(self, t, xc, meas):
+        ev = self.evaluate(t, xc, meas)
+        self.last = ev
+        return ev["tau"], self.deriv_from(ev, meas, ev["tau"])
+
+    def linear_input(self, name, t, xc, meas, u):
+        if name == "w":
+            return self.last["args"]["e"]
+        if name in ("eps0", "eps1"):
+            return np.asarray(meas.theta, float)
+        if name == "eps2":
+            return np.asarray(meas.tension, float)
+        return np.asarray(u, float)                  # v0
+
+    def signals(self, t, xc, meas):
+        ev = self.evaluate(t, xc, meas)
+        return {"phi_hat_r": ev["args"]["phr"], "eta_f": ev["eta_f"], "eta_L": ev["eta_l"],
+                "f_d": ev["f_d"], "phi_hat_1": ev["xs"]["phi1"].copy(),
+                "phi_hat_2": ev["xs"]["phi2"].copy()}
+
+    # ------------------------------------------------------------------ analysis only
+    def f_d_eta_matrix(self, t, xc, meas) -> np.ndarray:
+        """F_1 (m x n): f_d' = F_0 + F_1 eta (columns by complex step along eta = e_j)."""
+        xs, d, yd, ydd, args = self._args(t, xc, meas)
+        lk = self.link
+        cols = []
+        for j in range(self.model.n):
+            ej = np.zeros(self.model.n)
+            ej[j] = 1.0
+            _, dv = complex_step(lambda d, e, ef, phr: self.desired_tension(d, e, ef, phr)[:1],
+                                 {k: args[k] for k in ("d", "e", "ef", "phr")},
+                                 {"e": ej, "ef": -lk.k * ej, "phr": lk.gamma * (yd.T @ ej)}, CS_H)
+            cols.append(dv[0])
+        return np.stack(cols, axis=1)
+
+    def omega3(self, t, xc, meas) -> np.ndarray:
+        """Omega_3 (m x n) of (3.54): minus du_L/d(eta) (docs/psfb.md (S2.4))."""
+        xs, d, yd, ydd, args = self._args(t, xc, meas)
+        lk = self.link
+        cols = []
+        for j in range(self.model.n):
+            ej = np.zeros(self.model.n)
+            ej[j] = 1.0
+            _, dv = complex_step(self.first_step, args,
+                                 {"e": ej, "ef": -lk.k * ej, "phr": lk.gamma * (yd.T @ ej),
+                                  "l": -self.model.jj @ ej}, CS_H)
+            cols.append(-dv[0])
+        return np.stack(cols, axis=1)

@@ -1,0 +1,181 @@
+"""Continuous-time closed loop (`hil sim --continuous`): plant (1.2)-(1.4) and the law's
+states integrated together by one stiff-capable solve_ivp, as the thesis's Simulink runs
+did. No sampling, no zero-order hold, no quantisation, no sensor noise: the law sees the
+plant's q, theta and tension (and q', theta' for the full-state law) at every instant.
+
+The plant is the virtual rig's TendonPlant with the rig YAML's parameters (an
+experiment's `rig_overrides` turn off what the thesis's model does not have, e.g. tendon
+damping and Coulomb friction). The solver stops early, and says so, when a link error
+exceeds `divergence_rad` or a tension exceeds `divergence_n`.
+
+Experiment YAML:
+    continuous: {method: LSODA, rtol: 1e-7, atol: 1e-10, output_step_s: 0.001,
+                 max_step_s: 0.01, divergence_rad: 3.0, divergence_n: 1e5}
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from controllers.continuous import ContinuousLaw
+from hil.config import Experiment
+from models.signals import TendonMeasurement
+from models.validate import ConfigError, as_float, no_extra_keys
+from virtual_rig.tendon_plant import TendonPlant
+
+METHODS = ("LSODA", "Radau", "BDF", "RK45", "DOP853")
+
+
+@dataclass
+class ContinuousSettings:
+    method: str = "LSODA"
+    rtol: float = 1e-7
+    atol: float = 1e-10
+    output_step_s: float = 0.001
+    max_step_s: float = 0.01
+    divergence_rad: float = 3.0
+    divergence_n: float = 1e5
+
+    @classmethod
+    def from_dict(cls, d: dict | None, where: str) -> "ContinuousSettings":
+        d = d or {}
+        no_extra_keys(d, set(cls.__dataclass_fields__), where)
+        out = cls()
+        for k in cls.__dataclass_fields__:
+            if k in d and k != "method":
+                setattr(out, k, as_float(d[k], f"{where}.{k}", positive=True))
+        if "method" in d:
+            if d["method"] not in METHODS:
+                raise ConfigError(f"{where}.method: expected one of {METHODS}, got {d['method']!r}")
+            out.method = d["method"]
+        return out
+
+
+def measure(plant: TendonPlant, t: float, xp: np.ndarray) -> TendonMeasurement:
+    q, qd, th, thd = plant.split(xp)
+    return TendonMeasurement(t=t, q=q.copy(), theta=th.copy(), tension=plant.tension(xp),
+                             qd=qd.copy(), theta_d=thd.copy())
+
+
+class ClosedLoop:
+    """z = [plant state, controller state]; z' = F(t, z)."""
+
+    def __init__(self, plant: TendonPlant, law: ContinuousLaw):
+        self.plant, self.law = plant, law
+        self.np = plant.x.size
+        self.nfev = 0
+
+    def initial(self, t0: float = 0.0) -> np.ndarray:
+        xp = self.plant.initial_state()
+        xc = self.law.initial_state(t0, measure(self.plant, t0, xp))
+        return np.concatenate([xp, xc])
+
+    def split(self, z):
+        return z[:self.np], z[self.np:]
+
+    def rhs(self, t, z):
+        self.nfev += 1
+        xp, xc = self.split(z)
+        meas = measure(self.plant, t, xp)
+        u, xcd = self.law.dynamics(t, xc, meas)
+        return np.concatenate([self.plant.deriv(xp, u), xcd])
+
+    def output(self, t, z):
+        xp, xc = self.split(z)
+        meas = measure(self.plant, t, xp)
+        return meas, self.law.output(t, xc, meas)
+
+
+def run_continuous(exp: Experiment, law_name: str | None = None, settings: ContinuousSettings | None = None):
+    """Integrate the closed loop over run.duration_s; returns (results dict, summary dict)."""
+    settings = settings or ContinuousSettings.from_dict(exp.raw.get("continuous"), f"{exp.path}.continuous")
+    law = exp.make_law(law_name)
+    if not isinstance(law, ContinuousLaw):
+        raise ConfigError(f"law {law.registry_name!r} has no continuous-time form; --continuous "
+                          f"needs one of the model-based laws (psfb, psfb-observer, fsfb)")
+    params = exp.rig_params()
+    plant = TendonPlant(params)
+    loop = ClosedLoop(plant, law)
+    z0 = loop.initial(0.0)
+    T = exp.run.duration_s
+    n, m = params.n, params.m
+
+    def diverged(t, z):
+        xp, _ = loop.split(z)
+        q = xp[:n]
+        err = np.max(np.abs(exp.trajectory.eval(t, 0)[0] - q))
+        ten = np.max(plant.tension(xp))
+        return min(settings.divergence_rad - err, settings.divergence_n - ten)
+    diverged.terminal = True
+
+    wall0 = time.perf_counter()
+    sol = solve_ivp(loop.rhs, (0.0, T), z0, method=settings.method, rtol=settings.rtol,
+                    atol=settings.atol, max_step=settings.max_step_s, dense_output=True,
+                    events=diverged)
+    wall = time.perf_counter() - wall0
+    t_end = float(sol.t[-1])
+    t_out = np.arange(0.0, t_end + 1e-12, settings.output_step_s)
+    rec: dict[str, list] = {k: [] for k in ("t", "q", "q_d", "e", "theta", "tension", "tau")}
+    sig: dict[str, list] = {}
+    for t in t_out:
+        z = sol.sol(t)
+        xp, xc = loop.split(z)
+        meas = measure(plant, t, xp)
+        tau = law.output(t, xc, meas)
+        q_d = exp.trajectory.eval(t, 0)[0]
+        for k, v in (("t", t), ("q", meas.q), ("q_d", q_d), ("e", q_d - meas.q),
+                     ("theta", meas.theta), ("tension", meas.tension), ("tau", tau)):
+            rec[k].append(v)
+        for k, v in law.signals(t, xc, meas).items():
+            sig.setdefault(k, []).append(np.asarray(v, float))
+    res = {k: np.array(v) for k, v in rec.items()}
+    res.update({f"sig_{k}": np.array(v) for k, v in sig.items()})
+    e, ten, tau = res["e"], res["tension"], res["tau"]
+    kt = exp.hardware.amplifier.kt_nm_per_a
+    i_max = exp.hardware.amplifier.i_max_a
+    status = ("diverged" if sol.status == 1 else "ok" if sol.status == 0 else "solver-failed")
+    half = t_out >= 0.5 * t_end
+    summary = {
+        "law": law.registry_name, "mode": "continuous", "config": str(exp.path),
+        "status": status, "solver_message": sol.message, "t_end_s": t_end,
+        "duration_s": T, "method": settings.method, "rtol": settings.rtol, "atol": settings.atol,
+        "rhs_evaluations": int(loop.nfev), "wall_s": wall,
+        "rms_error_deg": np.degrees(np.sqrt(np.mean(e ** 2, axis=0))).tolist(),
+        "max_error_deg": np.degrees(np.max(np.abs(e), axis=0)).tolist(),
+        "rms_error_deg_second_half": np.degrees(np.sqrt(np.mean(e[half] ** 2, axis=0))).tolist(),
+        "final_error_deg": np.degrees(e[-1]).tolist(),
+        "min_tension_n": ten.min(axis=0).tolist(), "max_tension_n": ten.max(axis=0).tolist(),
+        "max_abs_torque_nm": np.abs(tau).max(axis=0).tolist(),
+        "peak_current_a": (np.abs(tau).max(axis=0) / kt).tolist(),
+        "current_limit_a": i_max,
+        "samples_over_current_limit": int(np.sum(np.any(np.abs(tau) / kt > i_max, axis=1))),
+    }
+    if "sig_phi_hat_r" in res:
+        summary["final_phi_hat_r"] = res["sig_phi_hat_r"][-1].tolist()
+        summary["true_phi_r"] = params.phi.tolist()
+    return res, summary
+
+
+def plot_estimates(out, res: dict, title: str, names: tuple[str, ...]):
+    """Thesis-style plot of the entries of phi_hat_r (Fig. 4.6, 4.12)."""
+    if "sig_phi_hat_r" not in res:
+        return None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for i, nm in enumerate(names):
+        ax.plot(res["t"], res["sig_phi_hat_r"][:, i], lw=0.8, label=nm)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("phi_hat_r")
+    ax.set_title(f"{title}: entries of phi_hat_r(t)", fontsize=10)
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    p = out / "estimates.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
