@@ -50,9 +50,6 @@ class ControllerModel:
     phi_hat0: np.ndarray           # initial link-parameter estimates
     s2: np.ndarray | None = None   # known tendon curve f = s2 l + s3 l^3 (5.1), per tendon
     s3: np.ndarray | None = None
-    j_hat: np.ndarray | None = None   # best-guess actuator inertia (FSFB, extended PSFB)
-    b_hat: np.ndarray | None = None   # best-guess actuator viscous friction
-    j_bar: float | None = None        # known upper bound of J (1.12)
 
     @property
     def n(self) -> int:
@@ -66,7 +63,7 @@ class ControllerModel:
     def from_dict(cls, d: dict, where: str = "model") -> "ControllerModel":
         no_extra_keys(d, {"link_model", "s1_m", "jacobian_pattern", "pulley_radius_m",
                           "bias_tension_n", "min_tension_n", "bias_smoothing_n",
-                          "initial_estimates", "tendon_curve", "actuator_estimates", "source"},
+                          "initial_estimates", "tendon_curve", "source"},
                       where)
         lm = require(d, "link_model", where, str)
         if lm not in LINK_MODELS:
@@ -100,37 +97,14 @@ class ControllerModel:
             no_extra_keys(tc, {"s2_n_per_m", "s3_n_per_m3", "source"}, w)
             s2 = as_vector(require(tc, "s2_n_per_m", w), f"{w}.s2_n_per_m", m, positive=True)
             s3 = as_vector(require(tc, "s3_n_per_m3", w), f"{w}.s3_n_per_m3", m, positive=True)
-        j_hat = b_hat = j_bar = None
-        if d.get("actuator_estimates") is not None:
-            ae = d["actuator_estimates"]
-            w = f"{where}.actuator_estimates"
-            if not isinstance(ae, dict):
-                raise ConfigError(f"{w}: expected a mapping")
-            no_extra_keys(ae, {"inertia_kg_m2", "viscous_nm_s_per_rad", "inertia_bound_kg_m2",
-                               "source"}, w)
-            if "inertia_kg_m2" in ae:
-                j_hat = as_vector(ae["inertia_kg_m2"], f"{w}.inertia_kg_m2", m, positive=True)
-            if "viscous_nm_s_per_rad" in ae:
-                b_hat = as_vector(ae["viscous_nm_s_per_rad"], f"{w}.viscous_nm_s_per_rad", m,
-                                  nonneg=True)
-            if "inertia_bound_kg_m2" in ae:
-                j_bar = as_float(ae["inertia_bound_kg_m2"], f"{w}.inertia_bound_kg_m2",
-                                 positive=True)
         return cls(link_model=link_model, jj=jj, r_a=r_a, bias_tension_n=fb, min_tension_n=fmin,
-                   bias_smoothing_n=width, null_vector=nv, phi_hat0=phi0, s2=s2, s3=s3,
-                   j_hat=j_hat, b_hat=b_hat, j_bar=j_bar)
+                   bias_smoothing_n=width, null_vector=nv, phi_hat0=phi0, s2=s2, s3=s3)
 
     def need_tendon_curve(self, law: str) -> tuple[np.ndarray, np.ndarray]:
         if self.s2 is None:
             raise ConfigError(f"law {law!r} needs model.tendon_curve (s2_n_per_m, s3_n_per_m3) "
                               f"in the controller file")
         return self.s2, self.s3
-
-    def need_actuator_estimates(self, law: str) -> tuple[np.ndarray, np.ndarray]:
-        if self.j_hat is None or self.b_hat is None:
-            raise ConfigError(f"law {law!r} needs model.actuator_estimates (inertia_kg_m2, "
-                              f"viscous_nm_s_per_rad) in the controller file")
-        return self.j_hat, self.b_hat
 
     def add_bias(self, f: np.ndarray) -> tuple[np.ndarray, float]:
         """f + lambda n_b with lambda >= f_b and every entry >= f_min (Assumption 1.2).

@@ -187,12 +187,33 @@ def deep_merge(base: dict, over: dict) -> dict:
     return out
 
 
+EXPERIMENT_KEYS = {"name", "description", "kind", "base", "rig", "controller_file", "controller",
+                   "trajectory", "run", "bus", "rig_overrides", "continuous"}
+
+
+def load_experiment_dict(path: Path, depth: int = 0) -> dict:
+    """An experiment mapping; `base: OTHER.yaml` starts from OTHER (its rig and controller
+    paths resolved against OTHER's directory) and overrides it key by key (deep merge)."""
+    d = load_yaml(path)
+    no_extra_keys(d, EXPERIMENT_KEYS, str(path))
+    for key in ("rig", "controller_file"):
+        if key in d:
+            d[key] = str((path.parent / require(d, key, str(path), str)).resolve())
+    if "base" not in d:
+        return d
+    if depth > 4:
+        raise ConfigError(f"{path}.base: more than 4 levels of base files")
+    base_path = (path.parent / require(d, "base", str(path), str)).resolve()
+    if not base_path.is_file():
+        raise ConfigError(f"{path}.base: no such file {base_path}")
+    over = {k: v for k, v in d.items() if k != "base"}
+    return deep_merge(load_experiment_dict(base_path, depth + 1), over)
+
+
 def load_experiment(name: str | Path) -> Experiment:
     path = resolve_config_path(name).resolve()
-    d = load_yaml(path)
+    d = load_experiment_dict(path)
     where = str(path)
-    no_extra_keys(d, {"name", "description", "kind", "rig", "controller_file", "controller",
-                      "trajectory", "run", "bus", "rig_overrides", "continuous"}, where)
     kind = d.get("kind", "tendon")
     if kind != "tendon":
         raise ConfigError(f"{where}.kind: unknown rig kind {kind!r} (known: tendon)")

@@ -7,6 +7,7 @@ model:
   bias_tension_n: 5.0
   min_tension_n: 2.0
   initial_estimates: {}
+  tendon_curve: {s2_n_per_m: 1550.0, s3_n_per_m3: 1.48e+8, source: (5.1)}
 hardware:
   encoder_cpr: 20000
   load_cell: {gain_n_per_code: 0.006, zero_code: 400}
@@ -22,3 +23,17 @@ laws:
     Ks: 0.93
     Gamma: [0.001, 0.0001]
     source: Table 5.2 with alpha2 and Gamma changed (docs/spine.md)
+  psfb:                                # Table 5.3
+    alpha1: 13
+    alpha2: 0.5
+    alpha3: 0.2
+    k: 1.94
+    Ks: 3.05
+    Kf: 0.3
+    KL: 0.7
+    kf1: 0.078
+    kf2: 0.078
+    Gamma: [0.3, 1.5]
+    Gamma1: 1.0e-6
+    Gamma2: 1.0e-5
+    source: Table 5.3

@@ -6,7 +6,8 @@ model:
   pulley_radius_m: 0.003125
   bias_tension_n: 5.0
   min_tension_n: 2.0
-  initial_estimates: {}
+  initial_estimates: {}                # Sec. 4.2, 4.3: all initial estimates 0
+  tendon_curve: {s2_n_per_m: 7907.5, s3_n_per_m3: 1.7898e+8, source: Table 4.1}
 hardware:
   encoder_cpr: 20000
   load_cell: {gain_n_per_code: 0.03, zero_code: 400}
@@ -23,3 +24,42 @@ laws:
     Ks: 0.93
     Gamma: [0.001, 0.005, 0.0007, 0.00001, 0.0001]
     source: as the Ch.5 rig (docs/spine.md)
+  psfb:                                # Table 4.3
+    alpha1: 6
+    alpha2: 15
+    alpha3: 10
+    k: [0.1, 0.6]
+    Ks: [30, 20]
+    Kf: 100
+    KL: 50
+    kf1: 30
+    kf2: 30
+    Gamma: [15, 5, 2, 8, 8]
+    Gamma1: [1.0e-6, 1.0e-6, 1.0e-6, 1.0e-6, 1.0e-6, 1.0e-6, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8]
+    Gamma2: 1.0e-3
+    source: Table 4.3
+  psfb-observer:                       # Table 4.4; actuator parameters known exactly (Sec. 3.3)
+    alpha1: 6
+    alpha2: 15
+    alpha3: 10
+    k: [0.5, 0.6]
+    Ks: [13, 15]
+    Kf: 100
+    Kb: 100
+    Gamma: [15, 5, 2, 8, 8]
+    J_hat: 1.0e-6                      # = the rig's J (Sec. 4: 10 g cm^2)
+    B_hat: 2.5e-4                      # = the rig's B
+    source: Table 4.4
+  fsfb:                                # Table 4.2 with (4.11); best guesses 80 % of the true values (Sec. 4.1)
+    alpha: [8, 10]
+    Kp: [2.8, 2.6]
+    Kf: 5
+    Ktheta: 0.1
+    rho3: 1
+    rho4: 4
+    eps1: 0.01
+    eps2: 0.1
+    phi_hat: [0.0048, 0.0024, 0.0016, 0.004, 0.0008]   # 0.8 x Table 4.1
+    J_hat: 0.8e-6
+    B_hat: 2.0e-4
+    source: Table 4.2, (4.11), Sec. 4.1 (80 % estimates)
