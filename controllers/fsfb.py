@@ -116,7 +116,12 @@ class FSFB(ContinuousLaw):
         """N = M^-1(J_j^T f_t + V_m q' + F_d q'), so that q'' = -N by (1.2) (G = d_1 = 0)."""
         lm = self.model.link_model
         rhs = self.model.jj.T @ ft + lm.coriolis_times_qd(phi, q, qd) + lm.friction(phi) * qd
-        return np.linalg.solve(lm.mass_matrix(phi, q), rhs)
+        mm = lm.mass_matrix(phi, q)
+        if mm.shape == (2, 2):                # closed form (hot path, complex-safe)
+            a, b, c, d = mm[0, 0], mm[0, 1], mm[1, 0], mm[1, 1]
+            det = a * d - b * c
+            return np.array([(d * rhs[0] - b * rhs[1]) / det, (a * rhs[1] - c * rhs[0]) / det])
+        return np.linalg.solve(mm, rhs)
 
     def desired_tension(self, d, q, qd):
         """a, f_d (2.10) with bias, a'_0 (the known part of a'), and the tracking errors."""

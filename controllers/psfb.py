@@ -275,3 +275,82 @@ class PSFB(ContinuousLaw):
                                   "l": -self.model.jj @ ej}, CS_H)
             cols.append(-dv[0])
         return np.stack(cols, axis=1)
+
+    # ------------------------------------------------------------------ gain report
+    def gain_conditions(self, rig) -> list[str]:
+        """Which of Theorem 3.1's conditions the gains meet, with the bounds assumed.
+        `rig` (the true plant) supplies m_1, J_bar and the start state, for the report only."""
+        return psfb_gain_conditions(self, rig)
+
+
+def link_loop_matrix(lk, mass: np.ndarray, fd: np.ndarray) -> np.ndarray:
+    """Linearisation of the link error system (3.2), (3.3), (3.13) about the trajectory with
+    eta_f = 0 and phi_r known (docs/psfb.md, G.2): state [e, e_f, eta] (3n)."""
+    n = mass.shape[0]
+    eye = np.eye(n)
+    minv = np.linalg.inv(mass)
+    a1, a2, a3, k, ks = (np.diag(v) for v in (lk.a1, lk.a2, lk.a3, lk.k, lk.ks))
+    f = np.diag(fd)
+    row_e = np.hstack([-a1, -a2, eye])
+    row_ef = np.hstack([a2, -a3, -k])
+    row_eta = minv @ np.hstack([mass @ a2 @ a2 - ks + a1 @ f, -mass @ (a1 @ a2 + a2 @ a3) + k @ ks + a2 @ f,
+                                mass @ a1 - mass @ a2 @ k - f])
+    return np.vstack([row_e, row_ef, row_eta])
+
+
+def psfb_gain_conditions(law: PSFB, rig) -> list[str]:
+    from virtual_rig.tendon_plant import TendonPlant
+    lk, name = law.link, law.registry_name
+    lm = rig.link_model
+    lines = []
+    q2 = np.linspace(-np.pi, np.pi, 73)
+    m1 = min(np.linalg.eigvalsh(lm.mass_matrix(rig.phi, np.array([0.0, a])[:rig.n])).min() for a in q2)
+    kn1_rho2 = lk.k * m1 - 1.0
+    ok = bool(np.all(kn1_rho2 > 0))
+    lines.append(f"[gains] {name} (3.12): k = (1 + k_n1 rho^2)/m_1 needs k m_1 > 1; m_1 = {m1:.3g} kg m^2 "
+                 f"(true M), k m_1 = {np.round(lk.k * m1, 4).tolist()} -> {'OK' if ok else 'FAILS'}")
+    rho = float(law.proof.get("rho", 1.0))
+    base = np.minimum(np.minimum(lk.a2, lk.a1 * lk.ks), lk.a3 * lk.ks)
+    if ok:
+        kn1 = kn1_rho2 / rho ** 2
+        gamma = float(np.min(base - 1.0 / (4 * lk.a2 * kn1)))
+        lines.append(f"[gains] {name} (3.19): gamma = min(a2, a1 Ks, a3 Ks) - 1/(4 a2 k_n1) = {gamma:.4g} "
+                     f"(rho = {rho} assumed) -> {'OK' if gamma > 0 else 'FAILS'}")
+    else:
+        gamma = float(np.min(base))
+        lines.append(f"[gains] {name} (3.19): no k_n1 > 0 exists; gamma bounded by min(a2, a1 Ks, a3 Ks) "
+                     f"= {gamma:.4g} only")
+    kf_min, kl_min = float(np.min(law.kf)), float(np.min(law.kl))
+    margin = min(gamma, 1.0, kf_min, kl_min)
+    if margin > 0:
+        kn = 5.0 / (4.0 * margin)
+        plant = TendonPlant(rig)
+        from hil.continuous import measure
+        x0 = plant.initial_state()
+        meas = measure(plant, 0.0, x0)
+        xc = law.initial_state(0.0, meas)
+        g = law.evaluate(0.0, xc, meas)["g"]
+        omega1 = np.diag(g) @ law.model.jj + law.f_d_eta_matrix(0.0, xc, meas)
+        jbar = float(law.proof.get("J_bar", 1.25 * np.max(rig.j_m)))
+        lam_inf = float(np.max(1.0 / (g * law.model.r_a)))
+        damping = kn * (jbar ** 2 * np.abs(omega1).sum(axis=1).max() ** 2 + jbar ** 2 * lam_inf ** 2
+                        + np.abs(law.model.jj.T).sum(axis=1).max() ** 2)
+        lines.append(f"[gains] {name} (3.63): min(gamma, 1, k_f, k_L) = {margin:.4g}; equal k_n2..k_n6 = "
+                     f"{kn:.4g} satisfy it; their nonlinear damping in (3.50) is {damping:.3g} at t = 0 "
+                     f"(J_bar = {jbar:.3g} assumed), so constant K_f = {kf_min:.3g} leaves k_f = "
+                     f"{kf_min - damping:.3g} -> {'OK' if kf_min - damping > 0 else 'FAILS'}")
+    else:
+        lines.append(f"[gains] {name} (3.63): min(gamma, 1, k_f, k_L) = {margin:.4g} <= 0 -> FAILS")
+    mass0 = lm.mass_matrix(rig.phi, rig.q0)
+    ev = np.linalg.eigvals(link_loop_matrix(lk, mass0, lm.friction(rig.phi)))
+    worst = float(ev.real.max())
+    lines.append(f"[gains] {name} link loop (eta_f = 0, phi_r known, M at q0): max Re(eig) = {worst:.4g} 1/s "
+                 f"-> {'stable' if worst < 0 else 'UNSTABLE'}; eta self-term a1 - a2 k = "
+                 f"{np.round(lk.a1 - lk.a2 * lk.k, 3).tolist()}")
+    g0 = rig.s2 + 3 * rig.s3 * np.maximum(rig.l0 + rig.jj @ rig.q0, 0) ** 2
+    wn = np.sqrt((law.kf * law.kl + (g0 * rig.r_a) ** 2) / rig.j_m)
+    zeta = (law.kf / rig.j_m + law.kl) / (2 * wn)
+    lines.append(f"[gains] {name} tension loop (3.48)/(3.55), exact J: w_n = {wn.min():.4g}..{wn.max():.4g} rad/s, "
+                 f"zeta = {zeta.min():.3g}..{zeta.max():.3g} at the start tension; w_n T = "
+                 f"{wn.max() * law.period_s:.3g} at T = {law.period_s} s")
+    return lines

@@ -152,7 +152,13 @@ class Experiment:
         if law not in self.laws:
             raise ConfigError(f"{self.controller_path}: no gains for law {law!r} under 'laws' "
                               f"(has: {sorted(self.laws)})")
-        return self.laws[law] or {}
+        gains = self.laws[law] or {}
+        over = self.raw.get("gains")
+        if over and law == self.law:
+            if not isinstance(over, dict):
+                raise ConfigError(f"{self.path}.gains: expected a mapping of gain overrides")
+            gains = deep_merge(gains, over)
+        return gains
 
     def make_law(self, law: str | None = None):
         from controllers.base import make_controller
@@ -188,7 +194,7 @@ def deep_merge(base: dict, over: dict) -> dict:
 
 
 EXPERIMENT_KEYS = {"name", "description", "kind", "base", "rig", "controller_file", "controller",
-                   "trajectory", "run", "bus", "rig_overrides", "continuous"}
+                   "trajectory", "run", "bus", "rig_overrides", "continuous", "gains"}
 
 
 def load_experiment_dict(path: Path, depth: int = 0) -> dict:

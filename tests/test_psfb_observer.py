@@ -96,7 +96,7 @@ def _point(law, rig, plant, loop, exp, t, z):
     eta = (d[1] - qd) + law.link.a1 * e + law.link.a2 * ef          # (3.2), true q'
     x2h = ev["xs"]["x2_hat"]
     x2t = x2 - x2h
-    x2t_dot = F[2 * n + m:] - xcd[law.layout.slices["x2_hat"]]
+    x2t_dot = F[2 * n + m:loop.np] - xcd[law.layout.slices["x2_hat"]]
     return dict(ev=ev, u=u, efd=efd, ebd=ebd, eta=eta, x2=x2, x2t=x2t, x2t_dot=x2t_dot,
                 om1=law.omega1(t, xc, meas), gra=ev["g"] * rig.r_a, meas=meas, xc=xc)
 
