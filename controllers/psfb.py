@@ -88,6 +88,7 @@ class PSFB(ContinuousLaw):
         self.declare_linear("v0", self.a0, np.vstack([zero, eye]))
         self.yd0e0 = np.zeros(p)
         self.last: dict[str, np.ndarray] = {}
+        self.reference = False          # True: complex-step derivatives (slower, the proof)
 
     # ------------------------------------------------------------------ pieces
     def _traj(self, t):
@@ -160,23 +161,22 @@ class PSFB(ContinuousLaw):
         d2 = self.a0 @ e2 + np.concatenate([np.zeros(m), tension])
         return d0, d1, d2
 
-    def evaluate(self, t, xc, meas):
-        """Everything the law computes at one instant (u = tau_a and the signals)."""
+    def evaluate(self, t, xc, meas, reference: bool | None = None):
+        """Everything the law computes at one instant (u = tau_a and the signals).
+
+        The derivatives of u_L (D and U_k of docs/psfb.md (S2.1)) come from the hand-coded
+        `_derivs_fast` unless `reference` (or self.reference) asks for the complex-step
+        `_derivs_reference`; tests/test_psfb.py checks that both agree."""
         lk, m, ra = self.link, self.model.m, self.model.r_a
         xs, d, yd, ydd, args = self._args(t, xc, meas)
         e, ef = args["e"], args["ef"]
-        # D = d u_L / d theta along theta' (l' = R_a theta'): one complex step, diagonal
-        (u_l, eta_f, c1, c2, g, f_d), du = complex_step(
-            self.first_step, args, {"l": ra, "th": np.ones(m)}, CS_H)
-        dd = du[0]
-        ph1_dot = self.gamma1 * np.concatenate([c1 * eta_f, c2 * eta_f])
         d0, d1, d2 = self.eps_dot(xs, args["th"], np.asarray(meas.tension, float))
-        known = {"d": d[1:5], "e": -lk.a1 * e - lk.a2 * ef, "ef": -lk.a3 * ef + lk.a2 * e,
-                 "ph1": ph1_dot, "l": self.model.jj @ (d[1] + lk.a1 * e + lk.a2 * ef),
-                 "e02": d0[m:], "e12": d1[m:], "e22": d2[m:]}
-        _, dk = complex_step(self.first_step, args, known, CS_H)
+        use_ref = self.reference if reference is None else reference
+        derivs = self._derivs_reference if use_ref else self._derivs_fast
+        (u_l, eta_f, c1, c2, g, f_d), dd, uk = derivs(args, d, ydd, (d0, d1, d2))
+        ph1_dot = self.gamma1 * np.concatenate([c1 * eta_f, c2 * eta_f])
         v01, v02 = xs["v0"][:m], xs["v0"][m:]
-        omega2 = -self.kf2 * v01 - dk[0] - dd * args["e02"]
+        omega2 = -self.kf2 * v01 - uk - dd * args["e02"]
         w2a = dd * (args["e12"] + args["th"])
         w2b = -dd * (v02 - ra * args["e22"])
         ph2 = xs["phi2"]
@@ -185,6 +185,85 @@ class PSFB(ContinuousLaw):
         return dict(xs=xs, d=d, yd=yd, ydd=ydd, args=args, u_l=u_l, eta_f=eta_f, eta_l=eta_l,
                     c1=c1, c2=c2, g=g, f_d=f_d, dd=dd, omega2=omega2, w2a=w2a, w2b=w2b,
                     ph1_dot=ph1_dot, eps_dot=(d0, d1, d2), tau=tau)
+
+    def _known_direction(self, args, d, eps_dot, c1, c2, eta_f):
+        lk, m = self.link, self.model.m
+        e, ef = args["e"], args["ef"]
+        d0, d1, d2 = eps_dot
+        return {"d": d[1:5], "e": -lk.a1 * e - lk.a2 * ef, "ef": -lk.a3 * ef + lk.a2 * e,
+                "ph1": self.gamma1 * np.concatenate([c1 * eta_f, c2 * eta_f]),
+                "l": self.model.jj @ (d[1] + lk.a1 * e + lk.a2 * ef),
+                "e02": d0[m:], "e12": d1[m:], "e22": d2[m:]}
+
+    def _derivs_reference(self, args, d, ydd, eps_dot):
+        """D and U_k by two complex steps of first_step (exact to rounding)."""
+        m, ra = self.model.m, self.model.r_a
+        base, du = complex_step(self.first_step, args, {"l": ra, "th": np.ones(m)}, CS_H)
+        u_l, eta_f, c1, c2, g, f_d = base
+        _, dk = complex_step(self.first_step, args,
+                             self._known_direction(args, d, eps_dot, c1, c2, eta_f), CS_H)
+        return base, du[0], dk[0]
+
+    def _derivs_fast(self, args, d, ydd, eps_dot):
+        """The same D and U_k written out by hand (docs/psfb.md, Sec. 5.1), real arithmetic."""
+        lk, mdl = self.link, self.model
+        m, ra, jj, pinv, nb = mdl.m, mdl.r_a, mdl.jj, self.jj_t_pinv, mdl.null_vector
+        lm = mdl.link_model
+        e, ef, phr, l, th = args["e"], args["ef"], args["phr"], args["l"], args["th"]
+        e02, e12, e22 = args["e02"], args["e12"], args["e22"]
+        yd = lm.regressor(d[0], d[1], d[2])
+        # Y_d'' by complex step of the hand-coded Y_d' along t (tiny function)
+        yddd = np.imag(lm.regressor_dot(*(d[:4] + 1j * CS_H * d[1:5]))) / CS_H
+        de = -lk.a1 * e - lk.a2 * ef                     # known parts of e', e_f'
+        def_ = -lk.a3 * ef + lk.a2 * e
+        kks = lk.k * lk.ks
+        a = pinv @ (-yd @ phr + kks * ef - lk.ks * e)
+        a0 = pinv @ (-ydd @ phr + kks * def_ - lk.ks * de)          # known a'
+        da0 = pinv @ (-yddd @ phr + kks * (-lk.a3 * def_ + lk.a2 * de)
+                      - lk.ks * (-lk.a1 * de - lk.a2 * def_))        # known a'' along known
+        x = np.concatenate(([mdl.bias_tension_n], (mdl.min_tension_n - a) / nb))
+        w = mdl.bias_smoothing_n
+        xm = x.max()
+        z = np.exp((x - xm) / w)
+        zs = z.sum()
+        sm = z / zs
+        lam = xm + w * np.log(zs)
+        grad = -sm[1:] / nb
+        f_d = a + lam * nb
+        f0 = a0 + nb * (grad @ a0)
+        dx = np.concatenate(([0.0], -a0 / nb))
+        dsm = sm * (dx - sm @ dx) / w
+        dgrad = -dsm[1:] / nb
+        df0 = da0 + nb * (dgrad @ a0 + grad @ da0)
+        g = self.s2 + 3.0 * self.s3 * l * l
+        gp = 6.0 * self.s3 * l
+        ft = (self.s2 + self.s3 * l * l) * l
+        eta_f = ft - f_d
+        v = jj @ (d[1] + lk.a1 * e + lk.a2 * ef)
+        c1 = g * (v + ra * e02) - f0
+        c2 = -g * ra * (e12 + th)
+        jh, bh = args["ph1"][:m], args["ph1"][m:]
+        gr = g * ra
+        num = -self.kf * eta_f - jh * c1 - bh * c2 + g * ra * ra * e22
+        u_l = num / gr
+        # D = R_a du_L/dl + du_L/dtheta (both diagonal)
+        dnum_dl = (-self.kf * g - jh * gp * (v + ra * e02) + bh * gp * ra * (e12 + th)
+                   + gp * ra * ra * e22)
+        dd = ra * (dnum_dl / gr - u_l * gp / g) + bh
+        # U_k: derivative along the measurable direction
+        d0, d1, d2 = eps_dot
+        de02, de12, de22 = d0[m:], d1[m:], d2[m:]
+        dg = gp * v
+        deta_f = g * v - f0
+        dv = jj @ (d[2] + lk.a1 * de + lk.a2 * def_)
+        dc1 = dg * (v + ra * e02) + g * (dv + ra * de02) - df0
+        dc2 = -ra * (dg * (e12 + th) + g * de12)
+        djh = self.gamma1[:m] * c1 * eta_f
+        dbh = self.gamma1[m:] * c2 * eta_f
+        dnum = (-self.kf * deta_f - djh * c1 - jh * dc1 - dbh * c2 - bh * dc2
+                + ra * ra * (dg * e22 + g * de22))
+        uk = dnum / gr - u_l * dg / g
+        return (u_l, eta_f, c1, c2, g, f_d), dd, uk
 
     # ------------------------------------------------------------------ ContinuousLaw
     def initial_state(self, t0, meas: TendonMeasurement) -> np.ndarray:

@@ -71,7 +71,13 @@ def _sim_continuous(exp, out: Path, args) -> int:
 
     report = gain_report(exp)
     print("\n".join(report))
-    res, summary = run_continuous(exp)
+    wall0 = time.perf_counter()
+
+    def progress(t, nfev):
+        if not args.quiet:
+            print(f"[sim --continuous {exp.law}] t = {t:.1f} s of {exp.run.duration_s:g} s, "
+                  f"{nfev} evaluations, {time.perf_counter() - wall0:.0f} s wall", file=sys.stderr, flush=True)
+    res, summary = run_continuous(exp, progress=progress)
     summary["gain_report"] = report
     write_results(out, res, summary)
     title = f"{exp.name} / {exp.law} (continuous)"

@@ -63,10 +63,12 @@ def measure(plant: TendonPlant, t: float, xp: np.ndarray) -> TendonMeasurement:
 class ClosedLoop:
     """z = [plant state, controller state]; z' = F(t, z)."""
 
-    def __init__(self, plant: TendonPlant, law: ContinuousLaw):
+    def __init__(self, plant: TendonPlant, law: ContinuousLaw, progress=None):
         self.plant, self.law = plant, law
         self.np = plant.x.size
         self.nfev = 0
+        self.progress = progress          # callable(t, nfev) every 0.5 s of simulated time
+        self._next_report = 0.5
 
     def initial(self, t0: float = 0.0) -> np.ndarray:
         xp = self.plant.initial_state()
@@ -78,6 +80,9 @@ class ClosedLoop:
 
     def rhs(self, t, z):
         self.nfev += 1
+        if self.progress is not None and t >= self._next_report:
+            self._next_report += 0.5
+            self.progress(t, self.nfev)
         xp, xc = self.split(z)
         meas = measure(self.plant, t, xp)
         u, xcd = self.law.dynamics(t, xc, meas)
@@ -89,7 +94,8 @@ class ClosedLoop:
         return meas, self.law.output(t, xc, meas)
 
 
-def run_continuous(exp: Experiment, law_name: str | None = None, settings: ContinuousSettings | None = None):
+def run_continuous(exp: Experiment, law_name: str | None = None, settings: ContinuousSettings | None = None,
+                   progress=None):
     """Integrate the closed loop over run.duration_s; returns (results dict, summary dict)."""
     settings = settings or ContinuousSettings.from_dict(exp.raw.get("continuous"), f"{exp.path}.continuous")
     law = exp.make_law(law_name)
@@ -98,7 +104,7 @@ def run_continuous(exp: Experiment, law_name: str | None = None, settings: Conti
                           f"needs one of the model-based laws (psfb, psfb-observer, fsfb)")
     params = exp.rig_params()
     plant = TendonPlant(params)
-    loop = ClosedLoop(plant, law)
+    loop = ClosedLoop(plant, law, progress)
     z0 = loop.initial(0.0)
     T = exp.run.duration_s
     n, m = params.n, params.m

@@ -32,6 +32,9 @@ from numpy.polynomial import polynomial as P
 from models.validate import ConfigError, as_float, require
 
 
+_BINOM = tuple(tuple(comb(k, j) for j in range(k + 1)) for k in range(12))
+
+
 @lru_cache(maxsize=64)
 def _ramp_polys(ramp_a: float, power: int, order: int) -> tuple[np.ndarray, ...]:
     """Coefficients of P_0..P_order (see module docstring); they do not depend on t,
@@ -66,11 +69,18 @@ class SineRamp:
         polys = self._ramp_polys(order)
         h = [1.0 - e] + [-e * P.polyval(t, polys[k]) for k in range(1, order + 1)]
         w = self.omega_rad_s
-        g = [self.amplitude_rad * w ** j * np.sin(w * t + self.phase_rad + j * np.pi / 2)
+        arg = w * t + self.phase_rad
+        sc = (np.sin(arg), np.cos(arg))
+        # d^j/dt^j sin = sin, cos, -sin, -cos, ...
+        g = [self.amplitude_rad * w ** j * (sc[j % 2] if j % 4 < 2 else -sc[j % 2])
              for j in range(order + 1)]
         out = []
         for k in range(order + 1):
-            out.append(sum(comb(k, j) * g[j] * h[k - j] for j in range(k + 1)))
+            row = _BINOM[k]
+            acc = 0.0
+            for j in range(k + 1):
+                acc = acc + row[j] * g[j] * h[k - j]
+            out.append(acc)
         out[0] = out[0] + self.offset_rad
         return np.array(out)
 

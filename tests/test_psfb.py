@@ -318,3 +318,17 @@ def test_law_uses_no_velocity(ch5):
     u1 = law.output(t, xc, meas)
     meas.qd, meas.theta_d = None, None
     assert np.array_equal(u1, law.output(t, xc, meas))
+
+
+@pytest.mark.parametrize("rig", ["ch5", "ch4"])
+def test_hand_coded_derivatives_match_complex_step(rig, request):
+    """The fast path (hand-coded D, U_k, docs/psfb.md 5.1) equals the complex-step one."""
+    exp, law, plant, loop, pts = request.getfixturevalue(rig)
+    for t, z in pts:
+        xp, xc = loop.split(z)
+        meas = measure(plant, t, xp)
+        fast = law.evaluate(t, xc, meas, reference=False)
+        ref = law.evaluate(t, xc, meas, reference=True)
+        for key in ("u_l", "dd", "omega2", "tau", "w2a", "w2b"):
+            scale = max(np.max(np.abs(ref[key])), 1e-300)
+            assert np.max(np.abs(fast[key] - ref[key])) / scale < 1e-9, (key, fast[key], ref[key])
