@@ -33,8 +33,10 @@ derivative, the only state of the law:
 
     z' = w_c (y - z),  y_hat' = w_c (y - z)     (y = q or theta, z(0) = y(0))
 
-discretised exactly (zero-order hold on y): z+ = e^{-w_c T} z + (1 - e^{-w_c T}) y. With
-measured velocities (continuous simulation) z' = 0 and z is unused.
+discretised exactly (zero-order hold on y): z+ = e^{-w_c T} z + (1 - e^{-w_c T}) y, with the
+sampled estimate y_hat'_k = (1 - e^{-w_c T})/T (y_k - z_k) (-> w_c (y - z) as T -> 0), i.e.
+v_k = a v_{k-1} + (1 - a)(y_k - y_{k-1})/T, a = e^{-w_c T}: a filtered backward difference,
+exact on a ramp. With measured velocities (continuous simulation) z' = 0 and z is unused.
 
 Gains (controller YAML, laws.fsfb): alpha (n), Kp (n), Kf (m), Ktheta (m), rho3, rho4,
 eps1, eps2, phi_hat (p), J_hat (m), B_hat (m), source; optional velocity_cutoff_rad_s
@@ -46,7 +48,7 @@ import numpy as np
 
 from controllers.base import register
 from controllers.continuous import ContinuousLaw, StateLayout, complex_step
-from models.signals import TendonMeasurement
+from models.signals import TendonCommand, TendonMeasurement
 from models.tendon import tendon_elongation
 from models.validate import ConfigError, as_float, as_vector, gain
 
@@ -88,6 +90,7 @@ class FSFB(ContinuousLaw):
         self.b_hat = gain(req("B_hat"), f"{where}.B_hat", m, positive=False)
         self.wc = as_float(gains.get("velocity_cutoff_rad_s", DEFAULT_VELOCITY_CUTOFF),
                            f"{where}.velocity_cutoff_rad_s", positive=True)
+        self.kv_sampled = (1.0 - np.exp(-self.wc * self.period_s)) / self.period_s
         self.kr1 = self.rho3 ** 2 / self.eps1          # v_R1 = kr1 eta_f   (2.19)
         self.kr2 = self.rho4 ** 2 / self.eps2          # v_R2 = kr2 eta_th  (2.26)
         self.layout = StateLayout([("zq", n), ("zth", m)])
@@ -154,25 +157,28 @@ class FSFB(ContinuousLaw):
         return tbd, eta_f, f_d, om1, om2h, g, ft, r, e
 
     # ------------------------------------------------------------------ evaluation
-    def velocities(self, xc, meas):
+    def velocities(self, xc, meas, sampled: bool = False):
+        """q', theta': measured if the measurement has them, else the dirty derivative
+        k_v (y - z) with k_v = w_c (continuous form) or (1 - e^{-w_c T})/T (sampled step)."""
         xs = self.layout.split(xc)
+        kv = self.kv_sampled if sampled else self.wc
         qd = (np.asarray(meas.qd, float) if meas.qd is not None
-              else self.wc * (np.asarray(meas.q, float) - xs["zq"]))
+              else kv * (np.asarray(meas.q, float) - xs["zq"]))
         thd = (np.asarray(meas.theta_d, float) if meas.theta_d is not None
-               else self.wc * (np.asarray(meas.theta, float) - xs["zth"]))
+               else kv * (np.asarray(meas.theta, float) - xs["zth"]))
         return qd, thd
 
-    def _args(self, t, xc, meas):
+    def _args(self, t, xc, meas, sampled=False):
         dd = self._traj(t)
-        qd, thd = self.velocities(xc, meas)
+        qd, thd = self.velocities(xc, meas, sampled)
         l = tendon_elongation(meas.tension, self.s2, self.s3)
         args = dict(d=dd[:4], q=np.asarray(meas.q, float), qd=qd, l=l)
         known = dict(d=dd[1:5], q=qd, l=self.model.jj @ qd + self.model.r_a * thd)
         return dd, args, known, thd
 
-    def evaluate(self, t, xc, meas):
+    def evaluate(self, t, xc, meas, sampled=False):
         """Everything the law computes at one instant (tau and the signals)."""
-        dd, args, known, thd = self._args(t, xc, meas)
+        dd, args, known, thd = self._args(t, xc, meas, sampled)
         ft_real = (self.s2 + self.s3 * args["l"] ** 2) * args["l"]
         n_hat = self.link_n(self.phi_hat, args["q"], args["qd"], ft_real)
         # derivative of theta_bar_d along the estimated state derivative (q'' = -N_hat)
@@ -213,6 +219,18 @@ class FSFB(ContinuousLaw):
         ev = self.evaluate(t, xc, meas)
         self.last = ev
         return ev["tau"], self.deriv(t, xc, meas, ev["tau"])
+
+    def step(self, t, meas):
+        """Sampled law: tau_k from the estimates k_v (y_k - z_k), then the exact-ZOH update
+        z+ = e^{-w_c T} z + (1 - e^{-w_c T}) y_k (declare_linear). Equivalently
+        v_k = a v_{k-1} + (1 - a)(y_k - y_{k-1})/T, a = e^{-w_c T}: unbiased on a ramp."""
+        if self.xc is None:
+            self.reset(meas)
+        ev = self.evaluate(t, self.xc, meas, sampled=True)
+        self.last = ev
+        u = ev["tau"]
+        self.xc = self.advance(t, self.xc, meas, u, self.deriv(t, self.xc, meas, u))
+        return TendonCommand(tau=np.asarray(u, dtype=float))
 
     def linear_input(self, name, t, xc, meas, u):
         return np.asarray(meas.q if name == "zq" else meas.theta, float)

@@ -67,7 +67,8 @@ class ClosedLoop:
         self.plant, self.law = plant, law
         self.np = plant.x.size
         self.nfev = 0
-        self.progress = progress          # callable(t, nfev) every 0.5 s of simulated time
+        self.progress = progress          # callable(t, nfev), see report_every
+        self.report_every = 0.5
         self._next_report = 0.5
 
     def initial(self, t0: float = 0.0) -> np.ndarray:
@@ -81,7 +82,7 @@ class ClosedLoop:
     def rhs(self, t, z):
         self.nfev += 1
         if self.progress is not None and t >= self._next_report:
-            self._next_report += 0.5
+            self._next_report += self.report_every
             self.progress(t, self.nfev)
         xp, xc = self.split(z)
         meas = measure(self.plant, t, xp)
@@ -105,6 +106,7 @@ def run_continuous(exp: Experiment, law_name: str | None = None, settings: Conti
     params = exp.rig_params()
     plant = TendonPlant(params)
     loop = ClosedLoop(plant, law, progress)
+    loop.report_every = loop._next_report = min(0.5, exp.run.duration_s / 20)
     z0 = loop.initial(0.0)
     T = exp.run.duration_s
     n, m = params.n, params.m

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+import math
 from math import comb
 
 import numpy as np
@@ -65,6 +66,8 @@ class SineRamp:
 
     def derivatives(self, t, order: int) -> np.ndarray:
         """[q_d, q_d', ..., q_d^(order)] at time t (t may be complex)."""
+        if isinstance(t, (float, int)):
+            return np.array(self._derivatives_real(float(t), order))
         e = np.exp(-self.ramp_a * t ** self.ramp_power)
         polys = self._ramp_polys(order)
         h = [1.0 - e] + [-e * P.polyval(t, polys[k]) for k in range(1, order + 1)]
@@ -83,6 +86,26 @@ class SineRamp:
             out.append(acc)
         out[0] = out[0] + self.offset_rad
         return np.array(out)
+
+
+    def _derivatives_real(self, t: float, order: int) -> list[float]:
+        """The same in scalar float arithmetic (the controllers' hot path)."""
+        e = math.exp(-self.ramp_a * t ** self.ramp_power)
+        h = [1.0 - e]
+        for coeffs in self._ramp_polys(order)[1:]:
+            acc = 0.0
+            for c in coeffs[::-1]:                   # Horner
+                acc = acc * t + c
+            h.append(-e * acc)
+        w = self.omega_rad_s
+        arg = w * t + self.phase_rad
+        sc = (math.sin(arg), math.cos(arg))
+        g = [self.amplitude_rad * w ** j * (sc[j % 2] if j % 4 < 2 else -sc[j % 2])
+             for j in range(order + 1)]
+        out = [sum(row[j] * g[j] * h[k - j] for j in range(k + 1))
+               for k, row in enumerate(_BINOM[:order + 1])]
+        out[0] += self.offset_rad
+        return out
 
 
 class Trajectory:
