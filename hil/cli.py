@@ -65,7 +65,7 @@ def cmd_sim(args) -> int:
 
 
 def _sim_continuous(exp, out: Path, args) -> int:
-    from hil.continuous import plot_estimates, run_continuous
+    from hil.continuous import plot_estimates, run_continuous, write_table
     from hil.gain_report import gain_report
     from hil.results import plot_results, write_results
 
@@ -83,13 +83,16 @@ def _sim_continuous(exp, out: Path, args) -> int:
     title = f"{exp.name} / {exp.law} (continuous)"
     plot_results(out, res, title)
     plot_estimates(out, res, title, exp.model.link_model.param_names)
+    write_table(out, summary, exp.model.link_model.param_names)
     rms = ", ".join(f"{x:.4f}" for x in summary["rms_error_deg"])
     mx = ", ".join(f"{x:.3f}" for x in summary["max_error_deg"])
     print(f"{summary['law']} (continuous, {summary['method']}): {summary['status']} at t = "
           f"{summary['t_end_s']:.3f} s; RMS error [{rms}] deg, max [{mx}] deg; peak tension "
           f"{max(summary['max_tension_n']):.1f} N, peak torque {max(summary['max_abs_torque_nm']):.3f} N m "
           f"({max(summary['peak_current_a']):.1f} A of {summary['current_limit_a']:.0f} A) -> {out}")
-    return 0 if summary["status"] == "ok" else 4
+    if summary["status"] != "ok":
+        print(f"hil: continuous run {summary['status']}: {summary['solver_message']}", file=sys.stderr)
+    return 0 if summary["status"] in ("ok", "wall-limit") else 4
 
 
 def _print_summary(s: dict, out: Path) -> None:

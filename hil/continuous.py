@@ -10,7 +10,8 @@ exceeds `divergence_rad` or a tension exceeds `divergence_n`.
 
 Experiment YAML:
     continuous: {method: LSODA, rtol: 1e-7, atol: 1e-10, output_step_s: 0.001,
-                 max_step_s: 0.01, divergence_rad: 3.0, divergence_n: 1e5}
+                 max_step_s: 0.01, divergence_rad: 3.0, divergence_n: 1e5,
+                 chunk_s: 0.05, max_wall_s: 1e9}
 """
 from __future__ import annotations
 
@@ -38,6 +39,8 @@ class ContinuousSettings:
     max_step_s: float = 0.01
     divergence_rad: float = 3.0
     divergence_n: float = 1e5
+    chunk_s: float = 0.05            # solve_ivp is restarted every chunk (state carried over)
+    max_wall_s: float = 1e9          # stop (status "wall-limit") after this much wall time
 
     @classmethod
     def from_dict(cls, d: dict | None, where: str) -> "ContinuousSettings":
@@ -120,16 +123,42 @@ def run_continuous(exp: Experiment, law_name: str | None = None, settings: Conti
     diverged.terminal = True
 
     wall0 = time.perf_counter()
-    sol = solve_ivp(loop.rhs, (0.0, T), z0, method=settings.method, rtol=settings.rtol,
-                    atol=settings.atol, max_step=settings.max_step_s, dense_output=True,
-                    events=diverged)
+    chunks = []                      # (t0, t1, dense solution)
+    t0, z = 0.0, z0
+    status, message = "ok", "reached the end"
+    while t0 < T - 1e-12:
+        t1 = min(T, t0 + settings.chunk_s)
+        sol = solve_ivp(loop.rhs, (t0, t1), z, method=settings.method, rtol=settings.rtol,
+                        atol=settings.atol, max_step=settings.max_step_s, dense_output=True,
+                        events=diverged)
+        if sol.status == -1:
+            status, message = "solver-failed", sol.message
+            break
+        chunks.append((t0, float(sol.t[-1]), sol.sol))
+        t0, z = float(sol.t[-1]), sol.y[:, -1]
+        if sol.status == 1:
+            status, message = "diverged", (f"error > {settings.divergence_rad} rad or tension > "
+                                           f"{settings.divergence_n} N at t = {t0:.4g} s")
+            break
+        if time.perf_counter() - wall0 > settings.max_wall_s:
+            status, message = "wall-limit", f"stopped after {settings.max_wall_s:g} s of wall time"
+            break
     wall = time.perf_counter() - wall0
-    t_end = float(sol.t[-1])
+    t_end = t0
+    if not chunks:                   # the solver failed in the first chunk
+        chunks.append((0.0, 0.0, lambda t, z0=z0: z0))
+
+    def dense(t):
+        for a, b, f in chunks:
+            if t <= b + 1e-12:
+                return f(min(max(t, a), b))
+        return chunks[-1][2](chunks[-1][1])
+
     t_out = np.arange(0.0, t_end + 1e-12, settings.output_step_s)
     rec: dict[str, list] = {k: [] for k in ("t", "q", "q_d", "e", "theta", "tension", "tau")}
     sig: dict[str, list] = {}
     for t in t_out:
-        z = sol.sol(t)
+        z = dense(t)
         xp, xc = loop.split(z)
         meas = measure(plant, t, xp)
         tau = law.output(t, xc, meas)
@@ -144,11 +173,10 @@ def run_continuous(exp: Experiment, law_name: str | None = None, settings: Conti
     e, ten, tau = res["e"], res["tension"], res["tau"]
     kt = exp.hardware.amplifier.kt_nm_per_a
     i_max = exp.hardware.amplifier.i_max_a
-    status = ("diverged" if sol.status == 1 else "ok" if sol.status == 0 else "solver-failed")
     half = t_out >= 0.5 * t_end
     summary = {
         "law": law.registry_name, "mode": "continuous", "config": str(exp.path),
-        "status": status, "solver_message": sol.message, "t_end_s": t_end,
+        "status": status, "solver_message": message, "t_end_s": t_end,
         "duration_s": T, "method": settings.method, "rtol": settings.rtol, "atol": settings.atol,
         "rhs_evaluations": int(loop.nfev), "wall_s": wall,
         "rms_error_deg": np.degrees(np.sqrt(np.mean(e ** 2, axis=0))).tolist(),
@@ -187,3 +215,26 @@ def plot_estimates(out, res: dict, title: str, names: tuple[str, ...]):
     fig.savefig(p, dpi=110)
     plt.close(fig)
     return p
+
+
+def write_table(out, summary: dict, param_names: tuple[str, ...]) -> None:
+    """table.md: the run's figures in one Markdown table (docs/reproduction.md collects them)."""
+    s = summary
+    rows = [("status", f"{s['status']} at t = {s['t_end_s']:.4g} s of {s['duration_s']:g} s "
+                       f"({s['method']}, rtol {s['rtol']:g}, {s['rhs_evaluations']} evaluations, "
+                       f"{s['wall_s']:.0f} s wall)"),
+            ("RMS error [deg]", ", ".join(f"{x:.4g}" for x in s["rms_error_deg"])),
+            ("RMS error, second half [deg]", ", ".join(f"{x:.4g}" for x in s["rms_error_deg_second_half"])),
+            ("max error [deg]", ", ".join(f"{x:.4g}" for x in s["max_error_deg"])),
+            ("final error [deg]", ", ".join(f"{x:.3g}" for x in s["final_error_deg"])),
+            ("tension min..max [N]", ", ".join(f"{a:.3g}..{b:.4g}" for a, b in
+                                                zip(s["min_tension_n"], s["max_tension_n"]))),
+            ("peak torque [N m]", ", ".join(f"{x:.4g}" for x in s["max_abs_torque_nm"])),
+            ("peak current [A] (limit)", ", ".join(f"{x:.4g}" for x in s["peak_current_a"])
+             + f" ({s['current_limit_a']:g} A; {s['samples_over_current_limit']} samples over)")]
+    if "final_phi_hat_r" in s:
+        rows.append(("final phi_hat_r (true)", ", ".join(
+            f"{nm} {a:.3g} ({b:.3g})" for nm, a, b in zip(param_names, s["final_phi_hat_r"], s["true_phi_r"]))))
+    text = [f"# {s['law']} continuous: {s['config']}", "", "| quantity | value |", "|---|---|"]
+    text += [f"| {k} | {v} |" for k, v in rows]
+    (out / "table.md").write_text("\n".join(text) + "\n")
