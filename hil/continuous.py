@@ -174,6 +174,8 @@ def run_continuous(exp: Experiment, law_name: str | None = None, settings: Conti
     kt = exp.hardware.amplifier.kt_nm_per_a
     i_max = exp.hardware.amplifier.i_max_a
     half = t_out >= 0.5 * t_end
+    if not half.any():
+        half[:] = True
     summary = {
         "law": law.registry_name, "mode": "continuous", "config": str(exp.path),
         "status": status, "solver_message": message, "t_end_s": t_end,
