@@ -6,4 +6,5 @@ controller: fsfb
 # the thesis's model (1.2)-(1.4) has neither tendon damping nor Coulomb friction
 rig_overrides: {tendons: {damping_n_s_per_m: 0.0}, actuators: {coulomb_nm: 0.0}}
 run: {duration_s: 20.0}
-continuous: {method: LSODA, rtol: 1.0e-6, atol: 1.0e-9, output_step_s: 0.002, max_wall_s: 600}
+continuous: {method: LSODA, rtol: 1.0e-6, atol: 1.0e-9, output_step_s: 0.002, max_wall_s: 900,
+             switch_at_s: 0.5, switch_method: Radau}   # LSODA through the slack start (docs/fsfb.md)

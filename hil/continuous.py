@@ -8,10 +8,13 @@ experiment's `rig_overrides` turn off what the thesis's model does not have, e.g
 damping and Coulomb friction). The solver stops early, and says so, when a link error
 exceeds `divergence_rad` or a tension exceeds `divergence_n`.
 
-Experiment YAML:
+Experiment YAML (defaults shown):
     continuous: {method: LSODA, rtol: 1e-7, atol: 1e-10, output_step_s: 0.001,
                  max_step_s: 0.01, divergence_rad: 3.0, divergence_n: 1e5,
-                 chunk_s: 0.05, max_wall_s: 1e9}
+                 chunk_s: 0.05, max_wall_s: 1e9, switch_at_s: 1e9, switch_method: Radau}
+The integration runs in chunks of chunk_s (solve_ivp restarted with the state carried
+over), so a run can stop on a wall-time budget with everything up to then kept, and can
+change method after switch_at_s (e.g. LSODA through a non-smooth start, Radau after).
 """
 from __future__ import annotations
 
@@ -40,6 +43,8 @@ class ContinuousSettings:
     divergence_rad: float = 3.0
     divergence_n: float = 1e5
     chunk_s: float = 0.05            # solve_ivp is restarted every chunk (state carried over)
+    switch_at_s: float = 1e9         # from this time on, chunks use switch_method
+    switch_method: str = "Radau"
     max_wall_s: float = 1e9          # stop (status "wall-limit") after this much wall time
 
     @classmethod
@@ -48,12 +53,13 @@ class ContinuousSettings:
         no_extra_keys(d, set(cls.__dataclass_fields__), where)
         out = cls()
         for k in cls.__dataclass_fields__:
-            if k in d and k != "method":
+            if k in d and k not in ("method", "switch_method"):
                 setattr(out, k, as_float(d[k], f"{where}.{k}", positive=True))
-        if "method" in d:
-            if d["method"] not in METHODS:
-                raise ConfigError(f"{where}.method: expected one of {METHODS}, got {d['method']!r}")
-            out.method = d["method"]
+        for key in ("method", "switch_method"):
+            if key in d:
+                if d[key] not in METHODS:
+                    raise ConfigError(f"{where}.{key}: expected one of {METHODS}, got {d[key]!r}")
+                setattr(out, key, d[key])
         return out
 
 
@@ -128,7 +134,8 @@ def run_continuous(exp: Experiment, law_name: str | None = None, settings: Conti
     status, message = "ok", "reached the end"
     while t0 < T - 1e-12:
         t1 = min(T, t0 + settings.chunk_s)
-        sol = solve_ivp(loop.rhs, (t0, t1), z, method=settings.method, rtol=settings.rtol,
+        method = settings.method if t0 < settings.switch_at_s - 1e-12 else settings.switch_method
+        sol = solve_ivp(loop.rhs, (t0, t1), z, method=method, rtol=settings.rtol,
                         atol=settings.atol, max_step=settings.max_step_s, dense_output=True,
                         events=diverged)
         if sol.status == -1:
@@ -179,7 +186,9 @@ def run_continuous(exp: Experiment, law_name: str | None = None, settings: Conti
     summary = {
         "law": law.registry_name, "mode": "continuous", "config": str(exp.path),
         "status": status, "solver_message": message, "t_end_s": t_end,
-        "duration_s": T, "method": settings.method, "rtol": settings.rtol, "atol": settings.atol,
+        "duration_s": T, "rtol": settings.rtol, "atol": settings.atol,
+        "method": (settings.method if settings.switch_at_s >= T else
+                   f"{settings.method} then {settings.switch_method} from {settings.switch_at_s:g} s"),
         "rhs_evaluations": int(loop.nfev), "wall_s": wall,
         "rms_error_deg": np.degrees(np.sqrt(np.mean(e ** 2, axis=0))).tolist(),
         "max_error_deg": np.degrees(np.max(np.abs(e), axis=0)).tolist(),
