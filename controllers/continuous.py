@@ -22,6 +22,7 @@ from scipy.linalg import expm
 
 from controllers.base import Controller
 from models.signals import TendonCommand, TendonMeasurement
+from models.validate import ConfigError
 
 
 class StateLayout:
@@ -61,6 +62,14 @@ class ContinuousLaw(Controller):
         super().__init__(model, gains, trajectory, period_s, base_dir=base_dir)
         self.xc: np.ndarray | None = None
         self._linear: list[tuple[slice, np.ndarray, np.ndarray, str]] = []
+        self.where = f"gains.{self.registry_name}"
+        self.s2, self.s3 = model.need_tendon_curve(self.registry_name)   # every law here needs f_t
+
+    def required(self, gains: dict, key: str):
+        """The raw value of a required gain, or one clear ConfigError line."""
+        if key not in gains:
+            raise ConfigError(f"{self.where}.{key}: missing required gain")
+        return gains[key]
 
     # --- the continuous-time definition (subclasses) --------------------------------
     def initial_state(self, t0: float, meas: TendonMeasurement) -> np.ndarray:

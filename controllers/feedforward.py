@@ -79,6 +79,10 @@ class LinkFilterAdaptation:
         self.i2 = self.i2 + self.T * (yd_dot.T @ e)
         self.w = self.ad * self.w + self.bd * e
 
+    def rates(self, w, e, ef, yd, ydd):
+        """Continuous-time derivatives of w (3.101), I_1 and I_2 (docs/psfb.md (D.1))."""
+        return (-self.lam * w + self.c * e, yd.T @ (self.a1 * e + self.a2 * ef), ydd.T @ e)
+
     def desired_tension(self, e, ef, yd, phi_hat) -> np.ndarray:
         """(3.10) without the bias term."""
         return self.pinv @ (-yd @ phi_hat + self.k * self.ks * ef - self.ks * e)

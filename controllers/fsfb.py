@@ -63,15 +63,12 @@ class FSFB(ContinuousLaw):
 
     def __init__(self, model, gains, trajectory, period_s, base_dir=None):
         super().__init__(model, gains, trajectory, period_s, base_dir=base_dir)
-        where = f"gains.{self.registry_name}"
-        self.s2, self.s3 = model.need_tendon_curve(self.registry_name)
+        where = self.where
         n, m = model.n, model.m
         p = len(model.link_model.param_names)
 
         def req(key):
-            if key not in gains:
-                raise ConfigError(f"{where}.{key}: missing required gain")
-            return gains[key]
+            return self.required(gains, key)
 
         self.alpha = gain(req("alpha"), f"{where}.alpha", n)
         self.kp = gain(req("Kp"), f"{where}.Kp", n)

@@ -53,16 +53,13 @@ class PSFB(ContinuousLaw):
 
     def __init__(self, model, gains, trajectory, period_s, base_dir=None):
         super().__init__(model, gains, trajectory, period_s, base_dir=base_dir)
-        where = f"gains.{self.registry_name}"
+        where = self.where
         self.link = LinkFilterAdaptation(gains, where, model, period_s, self.jj_t_pinv)
-        self.s2, self.s3 = model.need_tendon_curve(self.registry_name)
         n, m = model.n, model.m
         p = len(model.link_model.param_names)
 
         def req(key, size):
-            if key not in gains:
-                raise ConfigError(f"{where}.{key}: missing required gain")
-            return gain(gains[key], f"{where}.{key}", size)
+            return gain(self.required(gains, key), f"{where}.{key}", size)
 
         self.kf = req("Kf", m)
         self.kl = req("KL", m)
@@ -290,9 +287,7 @@ class PSFB(ContinuousLaw):
         e, ef = args["e"], args["ef"]
         out = self.layout.zeros()
         o = self.layout.split(out)
-        o["w"][:] = -lk.lam * xs["w"] + lk.c * e
-        o["I1"][:] = ev["yd"].T @ (lk.a1 * e + lk.a2 * ef)
-        o["I2"][:] = ev["ydd"].T @ e
+        o["w"][:], o["I1"][:], o["I2"][:] = lk.rates(xs["w"], e, ef, ev["yd"], ev["ydd"])
         d0, d1, d2 = ev["eps_dot"]
         o["eps0"][:], o["eps1"][:], o["eps2"][:] = d0, d1, d2
         o["v0"][:] = self.a0 @ xs["v0"] + np.concatenate([np.zeros(m), u])
@@ -327,33 +322,31 @@ class PSFB(ContinuousLaw):
                 "phi_hat_2": ev["xs"]["phi2"].copy()}
 
     # ------------------------------------------------------------------ analysis only
-    def f_d_eta_matrix(self, t, xc, meas) -> np.ndarray:
-        """F_1 (m x n): f_d' = F_0 + F_1 eta (columns by complex step along eta = e_j)."""
-        xs, d, yd, ydd, args = self._args(t, xc, meas)
+    def _eta_columns(self, fun, args, yd, extra_direction, sign=1.0) -> np.ndarray:
+        """Columns j of d fun / d eta along eta = e_j (e' = e_j, e_f' = -k e_j,
+        phi_hat_r' = Gamma Y_d^T e_j, plus `extra_direction(e_j)`), by complex step."""
         lk = self.link
         cols = []
         for j in range(self.model.n):
             ej = np.zeros(self.model.n)
             ej[j] = 1.0
-            _, dv = complex_step(lambda d, e, ef, phr: self.desired_tension(d, e, ef, phr)[:1],
-                                 {k: args[k] for k in ("d", "e", "ef", "phr")},
-                                 {"e": ej, "ef": -lk.k * ej, "phr": lk.gamma * (yd.T @ ej)}, CS_H)
-            cols.append(dv[0])
+            direction = {"e": ej, "ef": -lk.k * ej, "phr": lk.gamma * (yd.T @ ej)}
+            direction.update(extra_direction(ej))
+            _, dv = complex_step(fun, args, direction, CS_H)
+            cols.append(sign * dv[0])
         return np.stack(cols, axis=1)
 
-    def omega3(self, t, xc, meas) -> np.ndarray:
-        """Omega_3 (m x n) of (3.54): minus du_L/d(eta) (docs/psfb.md (S2.4))."""
+    def f_d_eta_matrix(self, t, xc, meas) -> np.ndarray:
+        """F_1 (m x n): f_d' = F_0 + F_1 eta."""
         xs, d, yd, ydd, args = self._args(t, xc, meas)
-        lk = self.link
-        cols = []
-        for j in range(self.model.n):
-            ej = np.zeros(self.model.n)
-            ej[j] = 1.0
-            _, dv = complex_step(self.first_step, args,
-                                 {"e": ej, "ef": -lk.k * ej, "phr": lk.gamma * (yd.T @ ej),
-                                  "l": -self.model.jj @ ej}, CS_H)
-            cols.append(-dv[0])
-        return np.stack(cols, axis=1)
+        return self._eta_columns(lambda d, e, ef, phr: self.desired_tension(d, e, ef, phr)[:1],
+                                 {k: args[k] for k in ("d", "e", "ef", "phr")}, yd, lambda ej: {})
+
+    def omega3(self, t, xc, meas) -> np.ndarray:
+        """Omega_3 (m x n) of (3.54): minus du_L/d(eta) (docs/psfb.md (S2.1))."""
+        xs, d, yd, ydd, args = self._args(t, xc, meas)
+        return self._eta_columns(self.first_step, args, yd,
+                                 lambda ej: {"l": -self.model.jj @ ej}, sign=-1.0)
 
     # ------------------------------------------------------------------ gain report
     def gain_conditions(self, rig) -> list[str]:

@@ -46,7 +46,7 @@ from controllers.feedforward import LinkFilterAdaptation
 from controllers.psfb import PSFB
 from models.signals import TendonMeasurement
 from models.tendon import tendon_elongation
-from models.validate import ConfigError, as_float, as_vector, gain
+from models.validate import as_float, as_vector, gain
 
 CS_H = 1e-30
 
@@ -66,16 +66,13 @@ class PSFBObserver(ContinuousLaw):
 
     def __init__(self, model, gains, trajectory, period_s, base_dir=None):
         super().__init__(model, gains, trajectory, period_s, base_dir=base_dir)
-        where = f"gains.{self.registry_name}"
+        where = self.where
         self.link = LinkFilterAdaptation(gains, where, model, period_s, self.jj_t_pinv)
-        self.s2, self.s3 = model.need_tendon_curve(self.registry_name)
         n, m = model.n, model.m
         p = len(model.link_model.param_names)
 
         def req(key):
-            if key not in gains:
-                raise ConfigError(f"{where}.{key}: missing required gain")
-            return gains[key]
+            return self.required(gains, key)
 
         self.kf = gain(req("Kf"), f"{where}.Kf", m)                  # k_f of (3.81), diagonal
         self.kb = gain(req("Kb"), f"{where}.Kb", m)                  # k_b of (3.87), diagonal
@@ -203,9 +200,7 @@ class PSFBObserver(ContinuousLaw):
         e, ef = args["e"], args["ef"]
         out = self.layout.zeros()
         o = self.layout.split(out)
-        o["w"][:] = -lk.lam * xs["w"] + lk.c * e
-        o["I1"][:] = ev["yd"].T @ (lk.a1 * e + lk.a2 * ef)
-        o["I2"][:] = ev["ydd"].T @ e
+        o["w"][:], o["I1"][:], o["I2"][:] = lk.rates(xs["w"], e, ef, ev["yd"], ev["ydd"])
         o["x2_hat"][:] = np.asarray(u, float) / self.j + ev["obs0"]          # (3.83)
         return out
 

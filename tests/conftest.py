@@ -5,3 +5,15 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 CONFIG = ROOT / "configs" / "tendon-2link-4motor.yaml"
+
+
+def changed_gains(exp, law: str, change: dict) -> dict:
+    """A copy of the law's gains with keys set (value) or removed (value None)."""
+    import copy
+    g = copy.deepcopy(exp.gains(law))
+    for k, v in change.items():
+        if v is None:
+            g.pop(k, None)
+        else:
+            g[k] = v
+    return g

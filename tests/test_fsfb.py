@@ -15,6 +15,7 @@ from models.signals import TendonMeasurement
 from models.tendon import tendon_elongation
 from models.validate import ConfigError
 from virtual_rig.tendon_plant import TendonPlant
+from conftest import changed_gains
 
 CONFIG = "ch4-fsfb-continuous"
 T_RUN = 0.25
@@ -294,12 +295,7 @@ def test_sampled_step_estimates_velocities():
 def test_bad_gains_give_one_line_config_error(change, match):
     from controllers.base import make_controller
     exp = load_experiment(CONFIG)
-    g = dict(exp.gains("fsfb"))
-    for k, v in change.items():
-        if v is None:
-            g.pop(k)
-        else:
-            g[k] = v
+    g = changed_gains(exp, "fsfb", change)
     with pytest.raises(ConfigError, match=match) as info:
         make_controller("fsfb", exp.model, g, exp.trajectory, exp.run.period_s)
     assert "\n" not in str(info.value)

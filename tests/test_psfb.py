@@ -19,6 +19,7 @@ from controllers.psfb import PSFB
 from hil.config import load_experiment
 from hil.continuous import ClosedLoop, measure
 from models.validate import ConfigError
+from conftest import changed_gains
 from virtual_rig.tendon_plant import TendonPlant
 
 H = 1e-30
@@ -295,12 +296,7 @@ def test_sampled_step_discretises_linear_filters_exactly():
 def test_missing_and_bad_gains_are_config_errors():
     exp = load_experiment("ch5-psfb-continuous")
     for broken in ({"Kf": None}, {"kf1": "fast"}, {"Gamma1": [1, 2]}):
-        gains = copy.deepcopy(exp.gains("psfb"))
-        for k, v in broken.items():
-            if v is None:
-                gains.pop(k)
-            else:
-                gains[k] = v
+        gains = changed_gains(exp, "psfb", broken)
         with pytest.raises(ConfigError):
             make_controller("psfb", exp.model, gains, exp.trajectory, exp.run.period_s)
     model = copy.copy(exp.model)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-import controllers.psfb_observer  # noqa: F401  (registration; not yet in controllers/__init__)
+import controllers.psfb_observer  # noqa: F401  (registers `psfb-observer`)
 from controllers.base import REGISTRY, make_controller
 from controllers.continuous import complex_step
 from controllers.psfb_observer import PSFBObserver
@@ -19,6 +19,7 @@ from hil.continuous import ClosedLoop, measure, run_continuous
 from models.signals import TendonMeasurement
 from models.validate import ConfigError
 from virtual_rig.tendon_plant import TendonPlant
+from conftest import changed_gains
 
 CONFIG = "ch4-psfb-observer-continuous"
 H = 1e-30
@@ -327,12 +328,7 @@ def test_registered_and_built_from_config():
 ])
 def test_bad_gains_raise_config_error(change, match):
     exp = load_experiment(CONFIG)
-    g = dict(exp.gains("psfb-observer"))
-    for k, v in change.items():
-        if v is None:
-            g.pop(k)
-        else:
-            g[k] = v
+    g = changed_gains(exp, "psfb-observer", change)
     with pytest.raises(ConfigError, match=match):
         make_controller("psfb-observer", exp.model, g, exp.trajectory, exp.run.period_s)
 
