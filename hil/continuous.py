@@ -135,9 +135,12 @@ def run_continuous(exp: Experiment, law_name: str | None = None, settings: Conti
     while t0 < T - 1e-12:
         t1 = min(T, t0 + settings.chunk_s)
         method = settings.method if t0 < settings.switch_at_s - 1e-12 else settings.switch_method
-        sol = solve_ivp(loop.rhs, (t0, t1), z, method=method, rtol=settings.rtol,
-                        atol=settings.atol, max_step=settings.max_step_s, dense_output=True,
-                        events=diverged)
+        # explicit methods try stages far out when a run blows up; those steps are rejected
+        # (a NaN error norm never passes), so the overflow warnings they raise are noise
+        with np.errstate(over="ignore", invalid="ignore"):
+            sol = solve_ivp(loop.rhs, (t0, t1), z, method=method, rtol=settings.rtol,
+                            atol=settings.atol, max_step=settings.max_step_s, dense_output=True,
+                            events=diverged)
         if sol.status == -1:
             status, message = "solver-failed", sol.message
             break
