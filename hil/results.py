@@ -29,6 +29,11 @@ def plot_results(out: Path, res: dict, title: str) -> list[Path]:
         fig, ax = plt.subplots(figsize=(7, 3.6))
         for i in range(data.shape[1] if data.ndim == 2 else 0):
             ax.plot(t, data[:, i], lw=0.8, label=f"{what} {i + 1}")
+        finite = np.abs(data[np.isfinite(data)]) if np.size(data) else np.zeros(0)
+        if finite.size and finite.max() > 100 * max(np.percentile(finite, 90), 1e-12):
+            # a start-up spike 100x the rest would flatten the plot: symmetric log axis
+            ax.set_yscale("symlog", linthresh=float(max(np.percentile(finite, 90), 1e-9)))
+            ylabel += " (symlog)"
         ax.set_xlabel("t [s]")
         ax.set_ylabel(ylabel)
         ax.set_title(f"{title}: {label}", fontsize=10)
