@@ -24,7 +24,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
-import math
 from math import comb
 
 import numpy as np
@@ -66,8 +65,6 @@ class SineRamp:
 
     def derivatives(self, t, order: int) -> np.ndarray:
         """[q_d, q_d', ..., q_d^(order)] at time t (t may be complex)."""
-        if isinstance(t, (float, int)):
-            return np.array(self._derivatives_real(float(t), order))
         e = np.exp(-self.ramp_a * t ** self.ramp_power)
         polys = self._ramp_polys(order)
         h = [1.0 - e] + [-e * P.polyval(t, polys[k]) for k in range(1, order + 1)]
@@ -88,25 +85,6 @@ class SineRamp:
         return np.array(out)
 
 
-    def _derivatives_real(self, t: float, order: int) -> list[float]:
-        """The same in scalar float arithmetic (the controllers' hot path)."""
-        e = math.exp(-self.ramp_a * t ** self.ramp_power)
-        h = [1.0 - e]
-        for coeffs in self._ramp_polys(order)[1:]:
-            acc = 0.0
-            for c in coeffs[::-1]:                   # Horner
-                acc = acc * t + c
-            h.append(-e * acc)
-        w = self.omega_rad_s
-        arg = w * t + self.phase_rad
-        sc = (math.sin(arg), math.cos(arg))
-        g = [self.amplitude_rad * w ** j * (sc[j % 2] if j % 4 < 2 else -sc[j % 2])
-             for j in range(order + 1)]
-        out = [sum(row[j] * g[j] * h[k - j] for j in range(k + 1))
-               for k, row in enumerate(_BINOM[:order + 1])]
-        out[0] += self.offset_rad
-        return out
-
 
 class Trajectory:
     """A vector of per-link SineRamp trajectories."""
@@ -119,7 +97,47 @@ class Trajectory:
 
     def eval(self, t, order: int = 2) -> np.ndarray:
         """Array of shape (order+1, n): row k is d^k q_d / dt^k."""
+        if isinstance(t, (float, int)):
+            return self._eval_real(float(t), order)
         return np.stack([lk.derivatives(t, order) for lk in self.links], axis=1)
+
+    def _tables(self, order: int):
+        """Per-order constants of the vectorised real evaluation (built once per order)."""
+        cache = self.__dict__.setdefault("_tab", {})
+        if order not in cache:
+            polys = [lk._ramp_polys(order) for lk in self.links]
+            deg = max(len(pk) for pl in polys for pk in pl)
+            coef = np.zeros((order + 1, self.n, deg))      # P_k coefficients, per link
+            for i, pl in enumerate(polys):
+                for k, pk in enumerate(pl):
+                    coef[k, i, :len(pk)] = pk
+            amp = np.array([lk.amplitude_rad for lk in self.links])
+            w = np.array([lk.omega_rad_s for lk in self.links])
+            wpow = amp[None, :] * w[None, :] ** np.arange(order + 1)[:, None]
+            # Leibniz: q^(k) = sum_j C(k,j) g^(j) h^(k-j) as one (order+1)^2 contraction
+            lei = np.zeros((order + 1, order + 1, order + 1))
+            for k in range(order + 1):
+                for j in range(k + 1):
+                    lei[k, j, k - j] = _BINOM[k][j]
+            cache[order] = (coef, deg, w, wpow, lei,
+                            np.array([lk.ramp_a for lk in self.links]),
+                            np.array([lk.ramp_power for lk in self.links], dtype=float),
+                            np.array([lk.phase_rad for lk in self.links]),
+                            np.array([lk.offset_rad for lk in self.links]))
+        return cache[order]
+
+    def _eval_real(self, t: float, order: int) -> np.ndarray:
+        coef, deg, w, wpow, lei, a, p, phase, off = self._tables(order)
+        e = np.exp(-a * t ** p)
+        h = -e * (coef @ (t ** np.arange(deg)))             # (order+1, n): -E P_k
+        h[0] = 1.0 - e
+        arg = w * t + phase
+        s, c = np.sin(arg), np.cos(arg)
+        cyc = np.array([s, c, -s, -c])
+        g = wpow * cyc[np.arange(order + 1) % 4]             # (order+1, n)
+        out = np.einsum("kjl,jn,ln->kn", lei, g, h)
+        out[0] += off
+        return out
 
 
 def trajectory_from_dict(cfg: dict, n_links: int, where: str = "trajectory") -> Trajectory:
