@@ -113,12 +113,21 @@ class ControllerModel:
         the smooth maximum keeps the result differentiable in f (the backstepping
         laws differentiate f_d twice) and never below the hard maximum. Adding a
         multiple of n_b leaves the link torque -J_j^T f unchanged."""
-        need = (self.min_tension_n - f) / self.null_vector
-        x = np.concatenate(([self.bias_tension_n], need))
-        w = self.bias_smoothing_n
-        xm = x.real.max()                 # shift by a real constant: complex-step safe
-        lam = xm + w * np.log(np.sum(np.exp((x - xm) / w)))
+        lam, _ = self.bias_terms(f)
         return f + lam * self.null_vector, lam
+
+    def bias_terms(self, f: np.ndarray):
+        """lambda(f) of add_bias and the softmax weights s of its smooth maximum over
+        x = [f_b, (f_min - f)/n_b] (d lambda/d x = s). Complex-step safe."""
+        x = np.concatenate(([self.bias_tension_n], (self.min_tension_n - f) / self.null_vector))
+        w = self.bias_smoothing_n
+        z = np.exp((x - x.real.max()) / w)   # shift by a real constant: complex-step safe
+        zs = np.sum(z)
+        return x.real.max() + w * np.log(zs), z / zs
+
+    def bias_gradient(self, f: np.ndarray) -> np.ndarray:
+        """d lambda / d f (so d f_d / d f = I + n_b grad^T)."""
+        return -self.bias_terms(f)[1][1:] / self.null_vector
 
 
 class Controller:

@@ -72,7 +72,11 @@ class LinkFilterAdaptation:
         return self.w - self.k * e           # (3.100)
 
     def phi_hat(self, e: np.ndarray, yd: np.ndarray) -> np.ndarray:
-        return self.phi0 + self.gamma * (self.i1 + yd.T @ e - self.yd0e0 - self.i2)
+        return self.phi_hat_from(e, yd, self.i1, self.i2, self.yd0e0)
+
+    def phi_hat_from(self, e, yd, i1, i2, yd0e0) -> np.ndarray:
+        """(3.102) with its last sign corrected, for integrals I_1, I_2 kept anywhere."""
+        return self.phi0 + self.gamma * (i1 + yd.T @ e - yd0e0 - i2)
 
     def advance(self, e: np.ndarray, ef: np.ndarray, yd: np.ndarray, yd_dot: np.ndarray) -> None:
         self.i1 = self.i1 + self.T * (yd.T @ (self.a1 * e + self.a2 * ef))

@@ -101,13 +101,6 @@ class FSFB(ContinuousLaw):
         a complex step along t is d + i h d[1:5]."""
         return self.traj.eval(t, 4)
 
-    def bias_grad(self, a):
-        """d lambda / d a of ControllerModel.add_bias (analytic, complex-safe)."""
-        mdl = self.model
-        x = np.concatenate(([mdl.bias_tension_n], (mdl.min_tension_n - a) / mdl.null_vector))
-        z = np.exp((x - x.real.max()) / mdl.bias_smoothing_n)
-        return -(z[1:] / np.sum(z)) / mdl.null_vector
-
     def bias_jac_times(self, gb, v):
         """B_b v = v + n_b (gb . v), B_b = d f_d / d a."""
         return v + self.model.null_vector * (gb @ v)
@@ -143,7 +136,7 @@ class FSFB(ContinuousLaw):
     def first_step(self, d, q, qd, l):
         """theta_bar_d (2.17) and the pieces of the first backstepping step (complex-safe)."""
         a, a0, f_d, e, ed, r = self.desired_tension(d, q, qd)
-        gb = self.bias_grad(a)
+        gb = self.model.bias_gradient(a)
         ft = (self.s2 + self.s3 * l * l) * l
         g = self.s2 + 3.0 * self.s3 * l * l
         eta_f = ft - f_d
@@ -248,7 +241,7 @@ class FSFB(ContinuousLaw):
         (tbd, eta_f, f_d, om1, om2h, g, ft, r, e), dk = complex_step(
             self.first_step, args, known, CS_H)
         a = self.desired_tension(args["d"], args["q"], args["qd"])[0]
-        gb = self.bias_grad(a)
+        gb = self.model.bias_gradient(a)
         om2 = self.omega2(gb, phi, args["q"], args["qd"], ft)
         n_true = self.link_n(phi, args["q"], args["qd"], ft)
         _, dq = complex_step(self.first_step, args, {"qd": n_true}, CS_H)

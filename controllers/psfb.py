@@ -35,7 +35,7 @@ from controllers.continuous import ContinuousLaw, StateLayout, complex_step
 from controllers.feedforward import LinkFilterAdaptation
 from models.signals import TendonMeasurement
 from models.tendon import tendon_elongation
-from models.validate import ConfigError, as_float, gain
+from models.validate import as_float, gain
 
 CS_H = 1e-30
 
@@ -46,48 +46,20 @@ def actuator_filter_matrix(kf1: float, kf2: float, m: int) -> np.ndarray:
     return np.block([[-kf1 * eye, eye], [-kf2 * eye, zero]])
 
 
-@register("psfb")
-class PSFB(ContinuousLaw):
-    gain_keys = {"alpha1", "alpha2", "alpha3", "k", "Ks", "Gamma", "Kf", "KL", "kf1", "kf2",
-                 "Gamma1", "Gamma2", "phi1_hat0", "phi2_hat0", "proof", "source"}
+class AdaptiveLinkLaw(ContinuousLaw):
+    """The link part of Sec. 3.1 that `psfb` and `psfb-observer` share: the velocity-free
+    filter (3.99)-(3.101), the adaptation (3.102) and f_d (3.10) with the smooth bias.
+    Subclasses put w, I1, I2 in their layout and call declare_link_filter()."""
 
     def __init__(self, model, gains, trajectory, period_s, base_dir=None):
         super().__init__(model, gains, trajectory, period_s, base_dir=base_dir)
-        where = self.where
-        self.link = LinkFilterAdaptation(gains, where, model, period_s, self.jj_t_pinv)
-        n, m = model.n, model.m
-        p = len(model.link_model.param_names)
+        self.link = LinkFilterAdaptation(gains, self.where, model, period_s, self.jj_t_pinv)
+        self.yd0e0 = np.zeros(len(model.link_model.param_names))    # Y_d(0)^T e(0) of (3.102)
 
-        def req(key, size):
-            return gain(self.required(gains, key), f"{where}.{key}", size)
+    def declare_link_filter(self) -> None:
+        """w of (3.101) is linear in e: exact ZOH in the sampled step."""
+        self.declare_linear("w", np.diag(-self.link.lam), np.diag(self.link.c))
 
-        self.kf = req("Kf", m)
-        self.kl = req("KL", m)
-        self.kf1 = as_float(gains.get("kf1"), f"{where}.kf1", positive=True) if "kf1" in gains else None
-        self.kf2 = as_float(gains.get("kf2"), f"{where}.kf2", positive=True) if "kf2" in gains else None
-        if self.kf1 is None or self.kf2 is None:
-            raise ConfigError(f"{where}: missing required gains kf1, kf2 (filter (3.24))")
-        self.gamma1 = req("Gamma1", 2 * m)
-        self.gamma2 = req("Gamma2", 2 * m)
-        self.phi1_0 = gain(gains.get("phi1_hat0", 0.0), f"{where}.phi1_hat0", 2 * m, positive=False)
-        self.phi2_0 = gain(gains.get("phi2_hat0", 0.0), f"{where}.phi2_hat0", 2 * m, positive=False)
-        self.proof = gains.get("proof", {}) or {}
-        self.layout = StateLayout([("w", n), ("I1", p), ("I2", p), ("eps0", 2 * m),
-                                   ("eps1", 2 * m), ("eps2", 2 * m), ("v0", 2 * m),
-                                   ("phi1", 2 * m), ("phi2", 2 * m)])
-        self.a0 = actuator_filter_matrix(self.kf1, self.kf2, m)
-        eye, zero = np.eye(m), np.zeros((m, m))
-        lk = self.link
-        self.declare_linear("w", np.diag(-lk.lam), np.diag(lk.c))
-        self.declare_linear("eps0", self.a0, np.vstack([self.kf1 * eye, self.kf2 * eye]))
-        self.declare_linear("eps1", self.a0, np.vstack([eye, zero]))
-        self.declare_linear("eps2", self.a0, np.vstack([zero, eye]))
-        self.declare_linear("v0", self.a0, np.vstack([zero, eye]))
-        self.yd0e0 = np.zeros(p)
-        self.last: dict[str, np.ndarray] = {}
-        self.reference = False          # True: complex-step derivatives (slower, the proof)
-
-    # ------------------------------------------------------------------ pieces
     def _traj(self, t):
         """q_d and 4 derivatives (row k = d^k q_d/dt^k), Y_d, Y_d'. The laws take rows
         0..3 as the argument `d`; a complex step along t is then d + i h d[1:5]
@@ -104,26 +76,54 @@ class PSFB(ContinuousLaw):
         lm = self.model.link_model
         yd = lm.regressor(d[0], d[1], d[2])
         ydd = lm.regressor_dot(d[0], d[1], d[2], d[3])
-        a = self.jj_t_pinv @ (-yd @ phr + lk.k * lk.ks * ef - lk.ks * e)
+        a = lk.desired_tension(e, ef, yd, phr)
         a_dot0 = self.jj_t_pinv @ (-ydd @ phr + lk.k * lk.ks * (-lk.a3 * ef + lk.a2 * e)
                                    - lk.ks * (-lk.a1 * e - lk.a2 * ef))
         f_d, _ = self.model.add_bias(a)
-        f0 = a_dot0 + self.model.null_vector * self._bias_grad(a) @ a_dot0
+        f0 = a_dot0 + self.model.null_vector * self.model.bias_gradient(a) @ a_dot0
         return f_d, f0
 
-    def _bias_grad(self, a):
-        """Gradient of the bias multiplier lambda(a) of ControllerModel.add_bias."""
-        mdl = self.model
-        x = np.concatenate(([mdl.bias_tension_n], (mdl.min_tension_n - a) / mdl.null_vector))
-        w = mdl.bias_smoothing_n
-        z = np.exp((x - x.real.max()) / w)
-        s = z / np.sum(z)
-        return -s[1:] / mdl.null_vector
-
     def phi_hat_r(self, e, yd, xs):
-        lk = self.link
-        return lk.phi0 + lk.gamma * (xs["I1"] + yd.T @ e - self.yd0e0 - xs["I2"])
+        return self.link.phi_hat_from(e, yd, xs["I1"], xs["I2"], self.yd0e0)
 
+
+@register("psfb")
+class PSFB(AdaptiveLinkLaw):
+    gain_keys = {"alpha1", "alpha2", "alpha3", "k", "Ks", "Gamma", "Kf", "KL", "kf1", "kf2",
+                 "Gamma1", "Gamma2", "phi1_hat0", "phi2_hat0", "proof", "source"}
+
+    def __init__(self, model, gains, trajectory, period_s, base_dir=None):
+        super().__init__(model, gains, trajectory, period_s, base_dir=base_dir)
+        where = self.where
+        n, m = model.n, model.m
+        p = len(model.link_model.param_names)
+
+        def req(key, size):
+            return gain(self.required(gains, key), f"{where}.{key}", size)
+
+        self.kf = req("Kf", m)
+        self.kl = req("KL", m)
+        self.kf1 = as_float(self.required(gains, "kf1"), f"{where}.kf1", positive=True)   # (3.24)
+        self.kf2 = as_float(self.required(gains, "kf2"), f"{where}.kf2", positive=True)
+        self.gamma1 = req("Gamma1", 2 * m)
+        self.gamma2 = req("Gamma2", 2 * m)
+        self.phi1_0 = gain(gains.get("phi1_hat0", 0.0), f"{where}.phi1_hat0", 2 * m, positive=False)
+        self.phi2_0 = gain(gains.get("phi2_hat0", 0.0), f"{where}.phi2_hat0", 2 * m, positive=False)
+        self.proof = gains.get("proof", {}) or {}
+        self.layout = StateLayout([("w", n), ("I1", p), ("I2", p), ("eps0", 2 * m),
+                                   ("eps1", 2 * m), ("eps2", 2 * m), ("v0", 2 * m),
+                                   ("phi1", 2 * m), ("phi2", 2 * m)])
+        self.a0 = actuator_filter_matrix(self.kf1, self.kf2, m)
+        eye, zero = np.eye(m), np.zeros((m, m))
+        self.declare_link_filter()
+        self.declare_linear("eps0", self.a0, np.vstack([self.kf1 * eye, self.kf2 * eye]))
+        self.declare_linear("eps1", self.a0, np.vstack([eye, zero]))
+        self.declare_linear("eps2", self.a0, np.vstack([zero, eye]))
+        self.declare_linear("v0", self.a0, np.vstack([zero, eye]))
+        self.last: dict[str, np.ndarray] = {}
+        self.reference = False          # True: complex-step derivatives (slower, the proof)
+
+    # ------------------------------------------------------------------ pieces
     def first_step(self, d, e, ef, phr, ph1, l, th, e02, e12, e22):
         """u_L (3.48) and the pieces of the first backstepping step. Complex-safe."""
         lk, m = self.link, self.model.m
@@ -164,9 +164,8 @@ class PSFB(ContinuousLaw):
         The derivatives of u_L (D and U_k of docs/psfb.md (S2.1)) come from the hand-coded
         `_derivs_fast` unless `reference` (or self.reference) asks for the complex-step
         `_derivs_reference`; tests/test_psfb.py checks that both agree."""
-        lk, m, ra = self.link, self.model.m, self.model.r_a
+        m, ra = self.model.m, self.model.r_a
         xs, d, yd, ydd, args = self._args(t, xc, meas)
-        e, ef = args["e"], args["ef"]
         d0, d1, d2 = self.eps_dot(xs, args["th"], np.asarray(meas.tension, float))
         use_ref = self.reference if reference is None else reference
         derivs = self._derivs_reference if use_ref else self._derivs_fast
@@ -218,13 +217,8 @@ class PSFB(ContinuousLaw):
         a0 = pinv @ (-ydd @ phr + kks * def_ - lk.ks * de)          # known a'
         da0 = pinv @ (-yddd @ phr + kks * (-lk.a3 * def_ + lk.a2 * de)
                       - lk.ks * (-lk.a1 * de - lk.a2 * def_))        # known a'' along known
-        x = np.concatenate(([mdl.bias_tension_n], (mdl.min_tension_n - a) / nb))
+        lam, sm = mdl.bias_terms(a)
         w = mdl.bias_smoothing_n
-        xm = x.max()
-        z = np.exp((x - xm) / w)
-        zs = z.sum()
-        sm = z / zs
-        lam = xm + w * np.log(zs)
         grad = -sm[1:] / nb
         f_d = a + lam * nb
         f0 = a0 + nb * (grad @ a0)

@@ -41,9 +41,8 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.base import register
-from controllers.continuous import ContinuousLaw, StateLayout, complex_step
-from controllers.feedforward import LinkFilterAdaptation
-from controllers.psfb import PSFB
+from controllers.continuous import StateLayout, complex_step
+from controllers.psfb import AdaptiveLinkLaw
 from models.signals import TendonMeasurement
 from models.tendon import tendon_elongation
 from models.validate import as_float, as_vector, gain
@@ -52,22 +51,15 @@ CS_H = 1e-30
 
 
 @register("psfb-observer")
-class PSFBObserver(ContinuousLaw):
+class PSFBObserver(AdaptiveLinkLaw):
     """Controller state x_c = [w (n), I_1 (p), I_2 (p), x2_hat (m)]."""
 
     gain_keys = {"alpha1", "alpha2", "alpha3", "k", "Ks", "Gamma", "Kf", "Kb", "J_hat", "B_hat",
                  "k_n2", "k_n3", "k_n4", "x2_hat0", "source"}
 
-    # the link part of Sec. 3.1, shared verbatim with the `psfb` law
-    _traj = PSFB._traj
-    desired_tension = PSFB.desired_tension
-    _bias_grad = PSFB._bias_grad
-    phi_hat_r = PSFB.phi_hat_r
-
     def __init__(self, model, gains, trajectory, period_s, base_dir=None):
         super().__init__(model, gains, trajectory, period_s, base_dir=base_dir)
         where = self.where
-        self.link = LinkFilterAdaptation(gains, where, model, period_s, self.jj_t_pinv)
         n, m = model.n, model.m
         p = len(model.link_model.param_names)
 
@@ -84,9 +76,7 @@ class PSFBObserver(ContinuousLaw):
         self.x2_hat0 = as_vector(gains.get("x2_hat0", 0.0), f"{where}.x2_hat0", m)
         self.jj_norm2 = float(np.linalg.norm(model.jj, 2) ** 2)      # lambda_max(J_j^T)^2 of (3.81)
         self.layout = StateLayout([("w", n), ("I1", p), ("I2", p), ("x2_hat", m)])
-        lk = self.link
-        self.declare_linear("w", np.diag(-lk.lam), np.diag(lk.c))
-        self.yd0e0 = np.zeros(p)
+        self.declare_link_filter()
         self.last: dict = {}
 
     # ------------------------------------------------------------------ pieces (complex-safe)
@@ -97,9 +87,9 @@ class PSFBObserver(ContinuousLaw):
         so F_1 = A_1 + n_b (grad lambda)^T A_1."""
         lk, lm = self.link, self.model.link_model
         yd = lm.regressor(d[0], d[1], d[2])
-        a = self.jj_t_pinv @ (-yd @ phr + lk.k * lk.ks * ef - lk.ks * e)
+        a = lk.desired_tension(e, ef, yd, phr)
         a1 = self.jj_t_pinv @ (-(yd * lk.gamma) @ yd.T - np.diag(lk.k ** 2 * lk.ks + lk.ks))
-        return a1 + np.outer(self.model.null_vector, self._bias_grad(a) @ a1)
+        return a1 + np.outer(self.model.null_vector, self.model.bias_gradient(a) @ a1)
 
     def omega1_of(self, d, e, ef, phr, l):
         """Omega_1 = -G J_j - F_1 (m x n) of (3.77)."""

@@ -118,7 +118,7 @@ def run_continuous(exp: Experiment, law_name: str | None = None, settings: Conti
     loop.report_every = loop._next_report = min(0.5, exp.run.duration_s / 20)
     z0 = loop.initial(0.0)
     T = exp.run.duration_s
-    n, m = params.n, params.m
+    n = params.n
 
     def diverged(t, z):
         xp, _ = loop.split(z)

@@ -180,8 +180,8 @@ def test_hand_coded_derivatives(loop_run):
         a = mdl.min_tension_n + 3.0 * rng.standard_normal(mdl.m)
         v = rng.standard_normal(mdl.m)
         _, (dlam,) = complex_step(lambda a: (mdl.add_bias(a)[1],), {"a": a}, {"a": v}, H)
-        np.testing.assert_allclose(law.bias_grad(a) @ v, dlam, rtol=1e-12, atol=1e-14)
-        np.testing.assert_allclose(law.bias_jac_times(law.bias_grad(a), v),
+        np.testing.assert_allclose(law.model.bias_gradient(a) @ v, dlam, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(law.bias_jac_times(law.model.bias_gradient(a), v),
                                    fd4(lambda a: mdl.add_bias(a)[0], a, v, 1e-3), rtol=1e-7, atol=1e-9)
     # G = d f_t / d l, and l from the measured tension (inverse of (5.1))
     l = np.abs(rng.standard_normal(mdl.m)) * 2e-3

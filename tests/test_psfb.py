@@ -207,7 +207,7 @@ def test_omega1_matches_3_45_with_bias_chain_rule(ch5):
         args = tr.ev["args"]
         yd = tr.ev["yd"]
         a = law.jj_t_pinv @ (-yd @ args["phr"] + lk.k * lk.ks * args["ef"] - lk.ks * args["e"])
-        gprime = np.eye(law.model.m) + np.outer(law.model.null_vector, law._bias_grad(a))
+        gprime = np.eye(law.model.m) + np.outer(law.model.null_vector, law.model.bias_gradient(a))
         f1 = -gprime @ law.jj_t_pinv @ (yd @ np.diag(lk.gamma) @ yd.T + np.diag(lk.k ** 2 * lk.ks)
                                         + np.diag(lk.ks))
         assert np.allclose(law.f_d_eta_matrix(t, tr.xc, tr.meas), f1, rtol=1e-10, atol=1e-12)
@@ -220,7 +220,7 @@ def test_bias_gradient_matches_complex_step(ch5):
         a = rng.normal(0, 3.0, law.model.m)
         v = rng.normal(0, 1.0, law.model.m)
         _, lam_c = law.model.add_bias(a + 1j * H * v)
-        assert np.isclose(np.imag(lam_c) / H, law._bias_grad(a) @ v, rtol=1e-12, atol=1e-14)
+        assert np.isclose(np.imag(lam_c) / H, law.model.bias_gradient(a) @ v, rtol=1e-12, atol=1e-14)
 
 
 def test_regressor_dot_and_trajectory_derivatives(ch5):
