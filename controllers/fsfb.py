@@ -67,24 +67,21 @@ class FSFB(ContinuousLaw):
         n, m = model.n, model.m
         p = len(model.link_model.param_names)
 
-        def req(key):
-            return self.required(gains, key)
-
-        self.alpha = gain(req("alpha"), f"{where}.alpha", n)
-        self.kp = gain(req("Kp"), f"{where}.Kp", n)
-        self.kf = gain(req("Kf"), f"{where}.Kf", m)
-        self.ktheta = gain(req("Ktheta"), f"{where}.Ktheta", m)
-        self.rho3 = as_float(req("rho3"), f"{where}.rho3", positive=True)
-        self.rho4 = as_float(req("rho4"), f"{where}.rho4", positive=True)
-        self.eps1 = as_float(req("eps1"), f"{where}.eps1", positive=True)
-        self.eps2 = as_float(req("eps2"), f"{where}.eps2", positive=True)
-        self.phi_hat = as_vector(req("phi_hat"), f"{where}.phi_hat", p, broadcast=False)
+        self.alpha = gain(self.required(gains, "alpha"), f"{where}.alpha", n)
+        self.kp = gain(self.required(gains, "Kp"), f"{where}.Kp", n)
+        self.kf = gain(self.required(gains, "Kf"), f"{where}.Kf", m)
+        self.ktheta = gain(self.required(gains, "Ktheta"), f"{where}.Ktheta", m)
+        self.rho3 = as_float(self.required(gains, "rho3"), f"{where}.rho3", positive=True)
+        self.rho4 = as_float(self.required(gains, "rho4"), f"{where}.rho4", positive=True)
+        self.eps1 = as_float(self.required(gains, "eps1"), f"{where}.eps1", positive=True)
+        self.eps2 = as_float(self.required(gains, "eps2"), f"{where}.eps2", positive=True)
+        self.phi_hat = as_vector(self.required(gains, "phi_hat"), f"{where}.phi_hat", p, broadcast=False)
         mass = model.link_model.mass_matrix(self.phi_hat, np.zeros(n))
         if np.any(np.linalg.eigvalsh(mass) <= 0):
             raise ConfigError(f"{where}.phi_hat: the estimated inertia matrix M(phi_hat, 0) is not "
                               f"positive definite")
-        self.j_hat = gain(req("J_hat"), f"{where}.J_hat", m)
-        self.b_hat = gain(req("B_hat"), f"{where}.B_hat", m, positive=False)
+        self.j_hat = gain(self.required(gains, "J_hat"), f"{where}.J_hat", m)
+        self.b_hat = gain(self.required(gains, "B_hat"), f"{where}.B_hat", m, positive=False)
         self.wc = as_float(gains.get("velocity_cutoff_rad_s", DEFAULT_VELOCITY_CUTOFF),
                            f"{where}.velocity_cutoff_rad_s", positive=True)
         self.kv_sampled = (1.0 - np.exp(-self.wc * self.period_s)) / self.period_s

@@ -63,13 +63,10 @@ class PSFBObserver(AdaptiveLinkLaw):
         n, m = model.n, model.m
         p = len(model.link_model.param_names)
 
-        def req(key):
-            return self.required(gains, key)
-
-        self.kf = gain(req("Kf"), f"{where}.Kf", m)                  # k_f of (3.81), diagonal
-        self.kb = gain(req("Kb"), f"{where}.Kb", m)                  # k_b of (3.87), diagonal
-        self.j = as_vector(req("J_hat"), f"{where}.J_hat", m, positive=True)
-        self.b = as_vector(req("B_hat"), f"{where}.B_hat", m, nonneg=True)
+        self.kf = gain(self.required(gains, "Kf"), f"{where}.Kf", m)   # k_f of (3.81)
+        self.kb = gain(self.required(gains, "Kb"), f"{where}.Kb", m)   # k_b of (3.87)
+        self.j = as_vector(self.required(gains, "J_hat"), f"{where}.J_hat", m, positive=True)
+        self.b = as_vector(self.required(gains, "B_hat"), f"{where}.B_hat", m, nonneg=True)
         self.kn2 = as_float(gains.get("k_n2", 0.0), f"{where}.k_n2", nonneg=True)
         self.kn3 = as_float(gains.get("k_n3", 0.0), f"{where}.k_n3", nonneg=True)
         self.kn4 = as_float(gains.get("k_n4", 0.0), f"{where}.k_n4", nonneg=True)
