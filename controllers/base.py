@@ -130,6 +130,12 @@ class ControllerModel:
         return -self.bias_terms(f)[1][1:] / self.null_vector
 
 
+def _get_attr(obj, dotted: str):
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
 class Controller:
     """Base class: subclasses implement reset() and step(); state() returns arrays."""
 
@@ -154,6 +160,24 @@ class Controller:
 
     def state(self) -> dict[str, np.ndarray]:
         return {}
+
+    # --- the law's state as one flat vector (hil analyze linearises through it) -------
+    state_attrs: tuple[str, ...] = ()       # dotted attribute paths of the state arrays
+
+    def state_groups(self) -> list[tuple[str, int]]:
+        """(name, size) of each block of state_vector(), in order."""
+        return [(a, int(np.size(_get_attr(self, a)))) for a in self.state_attrs]
+
+    def state_vector(self) -> np.ndarray:
+        parts = [np.ravel(np.asarray(_get_attr(self, a), dtype=float)) for a in self.state_attrs]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def set_state_vector(self, x: np.ndarray) -> None:
+        i = 0
+        for a, size in self.state_groups():
+            obj, _, leaf = a.rpartition(".")
+            setattr(_get_attr(self, obj) if obj else self, leaf, np.array(x[i:i + size], dtype=float))
+            i += size
 
     def tension_to_torque(self, f: np.ndarray) -> np.ndarray:
         """Static motor torque for a tendon tension: tau = R_a f (1.3) at rest."""

@@ -115,6 +115,15 @@ class ContinuousLaw(Controller):
             new[sl] = ad @ xc[sl] + bd @ self.linear_input(name, t, xc, meas, u)
         return new
 
+    def state_groups(self) -> list[tuple[str, int]]:
+        return [(k, s.stop - s.start) for k, s in self.layout.slices.items()]
+
+    def state_vector(self) -> np.ndarray:
+        return self.xc.copy()
+
+    def set_state_vector(self, x: np.ndarray) -> None:
+        self.xc = np.array(x, dtype=float)
+
     def state(self) -> dict[str, np.ndarray]:
         if self.xc is None:
             return {}

@@ -95,6 +95,7 @@ class LinkFilterAdaptation:
 @register("feedforward")
 class FeedForward(Controller):
     gain_keys = {"alpha1", "alpha2", "alpha3", "k", "Ks", "Gamma", "source"}
+    state_attrs = ("filt.w", "filt.i1", "filt.i2")
 
     def __init__(self, model, gains, trajectory, period_s, base_dir=None):
         super().__init__(model, gains, trajectory, period_s)

@@ -28,6 +28,7 @@ from models.validate import as_float, gain
 @register("pid")
 class PID(Controller):
     gain_keys = {"kp", "kd", "ki", "derivative_cutoff_rad_s", "source"}
+    state_attrs = ("integral", "z")
 
     def __init__(self, model, gains, trajectory, period_s, base_dir=None):
         super().__init__(model, gains, trajectory, period_s)

@@ -1,4 +1,4 @@
-"""Adaptive partial-state-feedback law of Sec. 3.1 (Theorem 3.1), registry name `psfb`.
+"""Adaptive partial-state-feedback law of Sec. 3.1 (Theorem 3.1), registry name `psfb-thesis`.
 
 Measured: link angles q, motor angles theta, tendon tensions f_t. Not measured: any
 velocity. Uncertain: link parameters phi_r, actuator J, B. Known: J_j (constant),
@@ -87,7 +87,7 @@ class AdaptiveLinkLaw(ContinuousLaw):
         return self.link.phi_hat_from(e, yd, xs["I1"], xs["I2"], self.yd0e0)
 
 
-@register("psfb")
+@register("psfb-thesis")
 class PSFB(AdaptiveLinkLaw):
     gain_keys = {"alpha1", "alpha2", "alpha3", "k", "Ks", "Gamma", "Kf", "KL", "kf1", "kf2",
                  "Gamma1", "Gamma2", "phi1_hat0", "phi2_hat0", "proof", "source"}

@@ -43,7 +43,7 @@ def test_divergence_and_wall_limit_stop_with_a_status():
 def test_base_and_gain_overrides():
     exp = load_experiment("ch5-psfb-stable-continuous")
     ref = load_experiment("ch5-psfb-continuous")
-    g, g0 = exp.gains("psfb"), ref.gains("psfb")
+    g, g0 = exp.gains("psfb-thesis"), ref.gains("psfb-thesis")
     assert g["alpha2"] == 3.5 and g0["alpha2"] == 0.9
     assert {k: v for k, v in g.items() if k not in ("alpha2", "source")} == \
         {k: v for k, v in g0.items() if k not in ("alpha2", "source")}

@@ -30,9 +30,9 @@ def build(config="ch5-psfb-continuous", q0=None, **gain_overrides):
     if q0 is not None:
         exp.rig_dict = copy.deepcopy(exp.rig_dict)
         exp.rig_dict["links"]["initial_q_rad"] = q0
-    gains = copy.deepcopy(exp.gains("psfb"))
+    gains = copy.deepcopy(exp.gains("psfb-thesis"))
     gains.update(gain_overrides)
-    law = make_controller("psfb", exp.model, gains, exp.trajectory, exp.run.period_s)
+    law = make_controller("psfb-thesis", exp.model, gains, exp.trajectory, exp.run.period_s)
     plant = TendonPlant(exp.rig_params())
     return exp, law, plant, ClosedLoop(plant, law)
 
@@ -296,13 +296,13 @@ def test_sampled_step_discretises_linear_filters_exactly():
 def test_missing_and_bad_gains_are_config_errors():
     exp = load_experiment("ch5-psfb-continuous")
     for broken in ({"Kf": None}, {"kf1": "fast"}, {"Gamma1": [1, 2]}):
-        gains = changed_gains(exp, "psfb", broken)
+        gains = changed_gains(exp, "psfb-thesis", broken)
         with pytest.raises(ConfigError):
-            make_controller("psfb", exp.model, gains, exp.trajectory, exp.run.period_s)
+            make_controller("psfb-thesis", exp.model, gains, exp.trajectory, exp.run.period_s)
     model = copy.copy(exp.model)
     model.s2 = model.s3 = None
     with pytest.raises(ConfigError, match="tendon_curve"):
-        make_controller("psfb", model, exp.gains("psfb"), exp.trajectory, exp.run.period_s)
+        make_controller("psfb-thesis", model, exp.gains("psfb-thesis"), exp.trajectory, exp.run.period_s)
 
 
 def test_law_uses_no_velocity(ch5):

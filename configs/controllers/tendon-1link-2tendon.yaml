@@ -23,7 +23,7 @@ laws:
     Ks: 0.93
     Gamma: [0.001, 0.0001]
     source: Table 5.2 with alpha2 and Gamma changed (docs/spine.md)
-  psfb:                                # Table 5.3
+  psfb-thesis:                              # Table 5.3
     alpha1: 13
     alpha2: 0.5
     alpha3: 0.2

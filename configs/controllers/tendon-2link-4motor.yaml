@@ -34,7 +34,24 @@ laws:
     Ks: 0.93
     Gamma: [0.001, 0.005, 0.0007, 0.00001, 0.0001]
     source: Table 5.2
-  psfb:                                # Table 5.4
+  psfb:                                # sampled-data PSFB at 1 kHz (issue 9; docs/psfb_sampled.md)
+    # link loop: w_n = 20 rad/s, zeta = 0.7 on M(q0) = diag(0.01, 0.003), filter pole 100 rad/s
+    alpha1: [14.29, 14.29]             # = w_n / (2 zeta): stiffness / damping
+    alpha2: [10.0, 10.0]               # k a2 + a3 = 100 rad/s, the filter pole
+    alpha3: 0.01
+    k: 10
+    Ks: [0.28, 0.084]                  # = D 100 / k^2, D = 2 zeta w_n M_ii
+    Gamma: [0.5, 0.5, 0.5, 0.05, 0.05]
+    # tension loop: physical tendon spring kept (kappa = 1), damped through the velocity estimate
+    kappa: 1.0
+    KL: 250                            # 1/s; K_L J_n = 5e-3 N m s/rad
+    Kf: 60                             # 1/s
+    J_design: 2.0e-5                   # kg m^2, the engineer's nominal motor + pulley inertia
+    kf1: 3000                          # A_0 (3.24) as a velocity observer: double pole at 1500 rad/s
+    kf2: 2.25e+6
+    Gamma1: 1.0e-5                     # J, B adaptation (S.5), from zero
+    source: placed with `hil analyze` (docs/psfb_sampled.md, Sec. 4)
+  psfb-thesis:                              # Table 5.4
     alpha1: 12
     alpha2: 0.9
     alpha3: 0.01

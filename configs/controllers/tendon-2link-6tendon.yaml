@@ -24,7 +24,7 @@ laws:
     Ks: 0.93
     Gamma: [0.001, 0.005, 0.0007, 0.00001, 0.0001]
     source: as the Ch.5 rig (docs/spine.md)
-  psfb:                                # Table 4.3
+  psfb-thesis:                              # Table 4.3
     alpha1: 6
     alpha2: 15
     alpha3: 10
