@@ -61,12 +61,15 @@ class SampledPSFB(AdaptiveLinkLaw):
         def req(key, size, positive=True):
             return gain(self.required(gains, key), f"{where}.{key}", size, positive=positive)
 
-        self.kf = req("Kf", m)
+        self.kf = req("Kf", m, positive=False)
         self.kl = req("KL", m)
         self.jn = req("J_design", m)
         self.kappa = gain(gains.get("kappa", 0.0), f"{where}.kappa", m, positive=False)
         if np.any(self.kappa > 1.0):
             raise ConfigError(f"{where}.kappa: must be in [0, 1], got {self.kappa.tolist()}")
+        if np.any((self.kappa == 0) & (self.kf == 0)):
+            raise ConfigError(f"{where}: kappa = 0 and Kf = 0 leave the tension loop without stiffness "
+                              f"(S.4); make one of them > 0")
         self.kf1 = as_float(self.required(gains, "kf1"), f"{where}.kf1", positive=True)   # (3.24)
         self.kf2 = as_float(self.required(gains, "kf2"), f"{where}.kf2", positive=True)
         self.gamma1 = req("Gamma1", 2 * m, positive=False)

@@ -135,6 +135,17 @@ class SampledLoop:
         return out
 
 
+def freeze_adaptation(exp: Experiment, law_name: str | None = None) -> Experiment:
+    """The experiment with every adaptation gain (gain keys starting with "Gamma") of the law
+    set to 0: the loop the adaptation is slow against. A frozen-time linearisation of the
+    adaptive loop itself shows slow real modes near 1 that describe the estimates drifting
+    along the trajectory, not a loop leaving the unit circle (docs/psfb_sampled.md, Sec. 4)."""
+    law = law_name or exp.law
+    exp.laws = dict(exp.laws)
+    exp.laws[law] = {k: (0.0 if k.startswith("Gamma") else v) for k, v in exp.gains(law).items()}
+    return exp
+
+
 def analyze(exp: Experiment, t_lin: float = 0.0, law_name: str | None = None,
             period_s: float | None = None) -> dict:
     loop = SampledLoop(exp, law_name, period_s)

@@ -1,6 +1,7 @@
-"""`hil` command line: sim, rig, control, run, busload, demo, hub.
+"""`hil` command line: sim, rig, control, run, busload, analyze, demo, hub.
 
-Exit codes: 0 ok, 2 configuration error, 3 bus/node error, 4 a continuous run diverged,
+Exit codes: 0 ok, 2 configuration error, 3 bus/node error, 4 a continuous run diverged
+(or `analyze --strict` found an unstable loop),
 130 interrupted.
 Every user-caused error prints one line `hil: error: ...`; results and frame logs
 written up to that point are kept (files are flushed and closed in `finally`).
@@ -302,13 +303,45 @@ def cmd_busload(args) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- analyze
+def cmd_analyze(args) -> int:
+    import copy
+
+    from hil.analyze import analyze, format_report, freeze_adaptation
+
+    exp = load_experiment(args.config).with_overrides(controller=args.controller)
+    if args.delay is not None:
+        exp.run.command_delay_periods = args.delay
+    if args.period is not None:
+        if args.period <= 0:
+            raise ConfigError(f"--period: must be > 0, got {args.period}")
+        exp.run.period_s = args.period
+    rows = []
+    for t_lin in args.at:
+        if t_lin < 0:
+            raise ConfigError(f"--at: must be >= 0, got {t_lin}")
+        runs = [("adaptation on", exp)]
+        if not args.with_adaptation_only:
+            runs.insert(0, ("adaptation frozen", freeze_adaptation(copy.copy(exp))))
+        for label, e in runs:
+            res = analyze(e, t_lin)
+            lines = format_report(res, args.top)
+            lines[0] = lines[0].replace("[analyze] ", f"[analyze] ({label}) ")
+            print("\n".join(lines), flush=True)
+            rows.append(res)
+    unstable = [r for r in rows if not r.get("stable", False)]
+    if args.strict and unstable:
+        return 4
+    return 0
+
+
 # ----------------------------------------------------------------------------- demo
 def cmd_demo(args) -> int:
     from hil.results import load_summary
 
     out = Path(args.out)
-    laws = ["pid", "feedforward"]
     exp = load_experiment(args.config)
+    laws = [law for law in ("psfb", "feedforward", "pid") if law in exp.laws]
     bus_cfg, netns = auto_transport(exp)
     where = "a private network namespace (udp_multicast on its loopback)" if netns else \
         (describe(bus_cfg) if bus_cfg else "a loopback hub on 127.0.0.1")
@@ -395,7 +428,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config")
     p.add_argument("--bitrate", type=float, default=1_000_000)
     p.set_defaults(func=cmd_busload)
-    p = sub.add_parser("demo", help="Ch.5 experiment with PID and feed-forward over a loopback bus")
+    p = sub.add_parser("analyze", help="eigenvalues of the sampled closed loop (law, ZOH, delay, plant)")
+    p.add_argument("config", help="experiment YAML (path or packaged name)")
+    p.add_argument("--controller", help="law by registry name (overrides the config)")
+    p.add_argument("--at", type=float, nargs="+", default=[0.5],
+                   help="linearise at these times of the nominal sampled run (s; default 0.5)")
+    p.add_argument("--period", type=float, help="control period in s (overrides the config)")
+    p.add_argument("--delay", type=int, choices=(0, 1), help="command delay in periods (overrides)")
+    p.add_argument("--top", type=int, default=10, help="modes to print (largest |mu| first)")
+    p.add_argument("--with-adaptation-only", action="store_true",
+                   help="skip the analysis with the adaptation gains frozen at 0")
+    p.add_argument("--strict", action="store_true", help="exit 4 if any analysed loop is unstable")
+    p.set_defaults(func=cmd_analyze)
+    p = sub.add_parser("demo", help="Ch.5 experiment with PSFB, feed-forward and PID over a loopback bus")
     p.add_argument("--config", default="tendon-2link-4motor")
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--duration", type=float, default=20.0)
@@ -427,3 +472,6 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("hil: interrupted; files written so far are closed", file=sys.stderr)
         return 130
+    except BrokenPipeError:              # e.g. `hil analyze ... | head`
+        sys.stderr.close()
+        return 0

@@ -24,6 +24,22 @@ laws:
     Ks: 0.93
     Gamma: [0.001, 0.005, 0.0007, 0.00001, 0.0001]
     source: as the Ch.5 rig (docs/spine.md)
+  psfb:                                # sampled-data PSFB at 1 kHz (issue 9; docs/psfb_sampled.md)
+    # link loop: w_n = 20 rad/s, zeta = 0.7 on M(q0) = diag(0.0095, 0.003) at 0.5 rad, filter pole k a2 + a3 = 60 rad/s
+    alpha1: 14.29                      # = w_n / (2 zeta): stiffness / damping
+    alpha2: 6.0
+    alpha3: 0.01
+    k: 10
+    Ks: [0.1596, 0.0504]                # = D 60 / k^2, D = 2 zeta w_n M_ii
+    Gamma: [0.5, 0.5, 0.5, 0.05, 0.05]
+    kappa: 1.0                         # the physical tendon spring is kept (S.4)
+    KL: 250                            # 1/s
+    Kf: 60                             # 1/s
+    J_design: 1.0e-6                   # kg m^2, nominal motor (+ pulley) inertia the loop is designed for
+    kf1: 3000                          # A_0 (3.24) as a velocity observer: double pole at 1500 rad/s
+    kf2: 2.25e+6
+    Gamma1: 1.0e-5
+    source: placed with `hil analyze` (docs/psfb_sampled.md, Sec. 4)
   psfb-thesis:                              # Table 4.3
     alpha1: 6
     alpha2: 15

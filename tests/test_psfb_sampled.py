@@ -1,0 +1,125 @@
+"""Sampled-data PSFB (registry `psfb`) and the sampled-loop analysis (`hil analyze`)."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, changed_gains
+from controllers.base import make_controller
+from hil.analyze import SampledLoop, analyze, freeze_adaptation
+from hil.config import load_experiment
+from hil.continuous import measure
+from hil.offline import run_offline
+from models.validate import ConfigError
+
+
+def _exp(name="tendon-2link-4motor"):
+    return load_experiment(name)
+
+
+def test_printed_law_leaves_the_unit_circle_at_1khz_through_the_actuator_loop():
+    res = analyze(_exp(), 0.0, "psfb-thesis")
+    top = res["modes"][0]
+    assert not res["stable"] and top.radius > 2.0
+    assert top.block == "motor theta'"          # the tension/actuator loop, not the link loop
+
+
+@pytest.mark.parametrize("config", ["tendon-2link-4motor", "tendon-1link-2tendon", "tendon-2link-6tendon"])
+def test_sampled_psfb_loop_is_inside_the_unit_circle(config):
+    exp = freeze_adaptation(_exp(config), "psfb")
+    res = analyze(exp, 0.5, "psfb")
+    assert res["stable"]
+    moving = [md for md in res["modes"] if abs(md.radius - 1.0) > 1e-5]
+    assert moving[0].radius < 0.999
+
+
+def test_zero_spring_weight_is_what_breaks_the_sampled_tension_loop():
+    """kappa = 0 cancels the tendon spring with the measured tension and replaces it by delayed
+    feedback; with the same K_L, K_f the sampled loop then has less margin than with kappa = 1
+    (docs/psfb_sampled.md, Sec. 4)."""
+    def worst(kappa, kf):
+        exp = _exp()
+        exp.laws["psfb"] = changed_gains(exp, "psfb", {"kappa": kappa, "Kf": kf})
+        res = analyze(freeze_adaptation(exp, "psfb"), 0.5, "psfb")
+        return max(md.radius for md in res["modes"] if abs(md.radius - 1.0) > 1e-5 and md.wn > 50)
+    assert worst(1.0, 60.0) < 1.0
+    assert worst(0.0, 300.0) > worst(1.0, 60.0)
+
+
+def test_jacobian_predicts_a_small_perturbation():
+    exp = freeze_adaptation(_exp(), "psfb")
+    loop = SampledLoop(exp, "psfb")
+    z, k, ok = loop.nominal(0.3)
+    assert ok
+    jac = loop.jacobian(k, z)
+    rng = np.random.default_rng(0)
+    dz = 1e-7 * np.maximum(np.abs(z), 1e-3) * rng.standard_normal(z.size)
+    lin = jac @ dz
+    got = loop.step(k, z + dz, clamp=False) - loop.step(k, z, clamp=False)
+    assert np.linalg.norm(got - lin) < 1e-3 * np.linalg.norm(lin)
+
+
+def test_state_vector_round_trip():
+    exp = _exp()
+    plant_meas = None
+    for name in ("pid", "feedforward", "psfb", "psfb-thesis"):
+        loop = SampledLoop(_exp(), name)
+        z = loop.initial()
+        plant_meas = measure(loop.plant, 0.0, z[:loop.n_plant])
+        law = loop.law
+        law.step(0.0, plant_meas)
+        x = law.state_vector()
+        assert x.size == sum(s for _, s in law.state_groups()) > 0
+        twin = exp.make_law(name)
+        twin.reset(plant_meas)
+        twin.set_state_vector(x)
+        np.testing.assert_array_equal(twin.state_vector(), x)
+        a = law.step(0.001, plant_meas).tau
+        b = twin.step(0.001, plant_meas).tau
+        np.testing.assert_allclose(a, b, rtol=0, atol=0)
+
+
+def test_sampled_psfb_beats_pid_and_feedforward_from_zero_estimates():
+    """The thesis's experimental finding at 1 kHz, one period of delay, 20000-cpr encoders and
+    load-cell noise, all estimates starting at zero (5 s of (5.5)-(5.6); the 20 s table is in
+    docs/psfb_sampled.md)."""
+    rms = {}
+    for name in ("psfb", "pid", "feedforward"):
+        exp = _exp().with_overrides(controller=name, duration=5.0)
+        assert exp.make_law().model.phi_hat0.tolist() == [0.0] * 5
+        rig, ctrl = run_offline(exp)
+        s = ctrl.summary()
+        rms[name] = np.array(s["rms_error_deg"])
+        if name == "psfb":
+            res = ctrl.results()
+            assert sum(s["clamp_counts"]) == 0
+            assert res["tension"][res["t"] > 0.05].min() > 0.5       # never slack
+            assert np.abs(res["tau"]).max() < 0.5 * 11.0 * 0.0302   # half the amplifier limit
+    assert np.all(rms["psfb"] < 0.5 * rms["pid"]), rms
+    assert np.all(rms["psfb"] < 0.1 * rms["feedforward"]), rms
+
+
+def test_gain_errors_are_one_line():
+    exp = _exp()
+    for change, msg in [({"kappa": 1.5}, "kappa: must be in [0, 1]"),
+                        ({"kappa": 0.0, "Kf": 0.0}, "leave the tension loop without stiffness"),
+                        ({"J_design": None}, "J_design: missing required gain")]:
+        with pytest.raises(ConfigError, match=msg.replace("[", r"\[").replace("]", r"\]")):
+            make_controller("psfb", exp.model, changed_gains(exp, "psfb", change), exp.trajectory, 0.001)
+
+
+def test_analyze_cli(tmp_path):
+    def hil(*args):
+        return subprocess.run([sys.executable, "-m", "hil", *args], cwd=ROOT, capture_output=True,
+                              text=True, timeout=300)
+    r = hil("analyze", "tendon-1link-2tendon", "--controller", "psfb", "--at", "0.2", "--top", "3")
+    assert r.returncode == 0, r.stderr
+    assert "(adaptation frozen) psfb" in r.stdout and "-> stable" in r.stdout
+    r = hil("analyze", "tendon-1link-2tendon", "--controller", "psfb-thesis", "--at", "0", "--strict",
+            "--with-adaptation-only")
+    assert r.returncode == 4 and "outside the unit circle" in r.stdout
+    r = hil("analyze", "no-such-rig")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "hil: error:" in r.stderr
+    r = hil("analyze", "tendon-1link-2tendon", "--period", "-1")
+    assert r.returncode == 2 and "--period" in r.stderr
