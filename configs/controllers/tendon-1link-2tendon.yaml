@@ -24,12 +24,13 @@ laws:
     Gamma: [0.001, 0.0001]
     source: Table 5.2 with alpha2 and Gamma changed (docs/spine.md)
   psfb:                                # sampled-data PSFB at 1 kHz (issue 9; docs/psfb_sampled.md)
-    # link loop: w_n = 20 rad/s, zeta = 0.7 on M(q0) = 0.004, filter pole k a2 + a3 = 60 rad/s
-    alpha1: 14.29                      # = w_n / (2 zeta): stiffness / damping
-    alpha2: 6.0
+    # link loop: w_n = 40 rad/s, zeta = 0.7 on M = 0.004, filter pole k a2 + a3 = 150 rad/s
+    # (one link: no link-link coupling mode, so a stiffer link loop than the 2-link rig's)
+    alpha1: 28.57                      # = w_n / (2 zeta): stiffness / damping
+    alpha2: 15.0
     alpha3: 0.01
     k: 10
-    Ks: [0.0672]                # = D 60 / k^2, D = 2 zeta w_n M_ii
+    Ks: [0.336]                        # = D 150 / k^2, D = 2 zeta w_n M
     Gamma: [0.5, 0.05]
     kappa: 1.0                         # the physical tendon spring is kept (S.4)
     KL: 250                            # 1/s

@@ -1,0 +1,103 @@
+"""Tracking tables of issue 9: sampled PSFB against feed-forward and PID at the rig's rate,
+and the sampled PSFB's robustness to plant-parameter errors and to the control rate.
+
+    python benchmarks/psfb_tables.py [--table laws|robustness|rates|all] [--duration 20] [--jobs 2]
+
+Every row is one offline lock-step run (hil/offline.py: the rig and controller cores of the
+bus nodes, every frame encoded and decoded, 20000-cpr encoders, load-cell noise, one period
+of command delay, all estimates from zero); a lock-step bus run of the same config gives the
+same numbers (tests/test_integration.py). Columns: RMS and max link error (deg) over the
+whole run and over its second half, tension range (N), peak |torque| (N m) and clamped
+command count. Plant variations scale the virtual rig's true values only; the controller
+keeps its YAML (its design inertia and zero initial estimates).
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from hil.config import load_experiment  # noqa: E402
+from hil.offline import run_offline  # noqa: E402
+
+RIGS = {"tendon-2link-4motor": "Ch.5, 2 links / 4 motors", "tendon-1link-2tendon": "Ch.5, 1 link / 2 tendons",
+        "tendon-2link-6tendon": "Ch.4, 2 links / 6 tendons"}
+CASES = {"nominal": (1.0, 1.0), "links +30 %, actuators +30 %": (1.3, 1.3),
+         "links -30 %, actuators -30 %": (0.7, 0.7), "links +30 %, actuators -30 %": (1.3, 0.7),
+         "links -30 %, actuators +30 %": (0.7, 1.3)}
+RATES = {"500 Hz": 0.002, "1 kHz": 0.001, "2 kHz": 0.0005}
+
+
+def run_one(job):
+    config, law, link_scale, act_scale, period, duration = job
+    exp = load_experiment(config).with_overrides(controller=law, duration=duration)
+    exp.rig_dict = copy.deepcopy(exp.rig_dict)
+    params = exp.rig_dict["links"]["params"]
+    for k in params:
+        params[k] = float(params[k]) * link_scale
+    act = exp.rig_dict["actuators"]
+    for k in ("inertia_kg_m2", "viscous_nm_s_per_rad"):
+        act[k] = (np.asarray(act[k], dtype=float) * act_scale).tolist()
+    exp.run.period_s = period
+    rig, ctrl = run_offline(exp)
+    res = ctrl.results()
+    e = np.degrees(res["e"])
+    half = res["t"] >= 0.5 * duration
+    finite = bool(np.all(np.isfinite(e)))
+    return dict(rms=np.sqrt(np.mean(e ** 2, axis=0)), max=np.abs(e).max(axis=0),
+                rms2=np.sqrt(np.mean(e[half] ** 2, axis=0)), tmin=float(res["tension"].min()),
+                tmax=float(res["tension"].max()), tau=float(np.abs(res["tau"]).max()),
+                clamps=int(sum(ctrl.summary()["clamp_counts"])), finite=finite)
+
+
+def fmt(v):
+    return "/".join(f"{x:.3f}" if x < 100 else f"{x:.3g}" for x in v)
+
+
+def table(rows, first_col):
+    print(f"| {first_col} | RMS err [deg] | max err [deg] | RMS 2nd half [deg] | tension [N] | "
+          f"peak torque [N m] | clamps |")
+    print("|---|---|---|---|---|---|---|")
+    for label, r in rows:
+        print(f"| {label} | {fmt(r['rms'])} | {fmt(r['max'])} | {fmt(r['rms2'])} | "
+              f"{r['tmin']:.2f} … {r['tmax']:.2f} | {r['tau']:.3f} | {r['clamps']} |")
+    print(flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--table", choices=("laws", "robustness", "rates", "all"), default="all")
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--jobs", type=int, default=2)
+    args = ap.parse_args(argv)
+    d = args.duration
+    with ProcessPoolExecutor(args.jobs) as pool:
+        if args.table in ("laws", "all"):
+            for config, title in RIGS.items():
+                laws = ("psfb", "feedforward", "pid")
+                out = pool.map(run_one, [(config, law, 1.0, 1.0, 0.001, d) for law in laws])
+                print(f"{title} ({config}), 1 kHz, {d:g} s")
+                table(list(zip(laws, out)), "law")
+        if args.table in ("robustness", "all"):
+            for law in ("psfb", "pid"):
+                jobs = [("tendon-2link-4motor", law, ls, ac, 0.001, d) for ls, ac in CASES.values()]
+                out = pool.map(run_one, jobs)
+                print(f"{law} on tendon-2link-4motor, plant parameters changed (controller unchanged), 1 kHz, {d:g} s")
+                table(list(zip(CASES, out)), "true plant")
+        if args.table in ("rates", "all"):
+            for law in ("psfb", "pid"):
+                out = pool.map(run_one, [("tendon-2link-4motor", law, 1.0, 1.0, p, d) for p in RATES.values()])
+                print(f"{law} on tendon-2link-4motor at other control rates (1 kHz gains), {d:g} s")
+                table(list(zip(RATES, out)), "rate")
+
+
+if __name__ == "__main__":
+    main()
