@@ -29,14 +29,26 @@ import numpy as np
 
 from controllers.base import Controller, register
 from models.signals import TendonCommand, TendonMeasurement
-from models.validate import ConfigError, gain
+from models.validate import ConfigError, as_matrix, gain
+
+
+def symmetric_positive_definite(raw, where: str, n: int) -> np.ndarray:
+    """An n x n gain matrix from YAML rows; one ConfigError line unless symmetric positive definite."""
+    mat = as_matrix(raw, where, rows=n, cols=n)
+    if not np.allclose(mat, mat.T, rtol=1e-9, atol=0.0):
+        raise ConfigError(f"{where}: matrix gain must be symmetric, got {mat.tolist()}")
+    if np.linalg.eigvalsh(mat).min() <= 0:
+        raise ConfigError(f"{where}: matrix gain must be positive definite, eigenvalues "
+                          f"{np.linalg.eigvalsh(mat).round(6).tolist()}")
+    return mat
 
 
 class LinkFilterAdaptation:
     """The velocity-free filter (3.99)-(3.101) and the adaptation (3.102), shared by the
     laws that use (3.10)."""
 
-    def __init__(self, gains: dict, where: str, model, period_s: float, jj_t_pinv: np.ndarray):
+    def __init__(self, gains: dict, where: str, model, period_s: float, jj_t_pinv: np.ndarray,
+                 matrix_ks: bool = False):
         n = model.n
         p = len(model.link_model.param_names)
 
@@ -46,7 +58,17 @@ class LinkFilterAdaptation:
             return gain(gains[key], f"{where}.{key}", size, positive=positive)
 
         self.a1, self.a2, self.a3 = req("alpha1", n), req("alpha2", n), req("alpha3", n)
-        self.k, self.ks = req("k", n), req("Ks", n)
+        self.k = req("k", n)
+        raw = gains.get("Ks")
+        if isinstance(raw, (list, tuple)) and raw and isinstance(raw[0], (list, tuple)):
+            if not matrix_ks:
+                raise ConfigError(f"{where}.Ks: a matrix gain is supported by the sampled psfb only; "
+                                  f"give a scalar or one value per link")
+            self.ks_mat = symmetric_positive_definite(raw, f"{where}.Ks", n)
+            self.ks = np.linalg.eigvalsh(self.ks_mat)   # bounds only: lambda_min .. lambda_max
+        else:
+            self.ks = req("Ks", n)
+            self.ks_mat = np.diag(self.ks)
         self.gamma = req("Gamma", p, positive=False)
         self.pinv = jj_t_pinv
         self.model = model
@@ -89,7 +111,7 @@ class LinkFilterAdaptation:
 
     def desired_tension(self, e, ef, yd, phi_hat) -> np.ndarray:
         """(3.10) without the bias term."""
-        return self.pinv @ (-yd @ phi_hat + self.k * self.ks * ef - self.ks * e)
+        return self.pinv @ (-yd @ phi_hat + self.ks_mat @ (self.k * ef - e))
 
 
 @register("feedforward")

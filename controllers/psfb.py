@@ -51,9 +51,12 @@ class AdaptiveLinkLaw(ContinuousLaw):
     filter (3.99)-(3.101), the adaptation (3.102) and f_d (3.10) with the smooth bias.
     Subclasses put w, I1, I2 in their layout and call declare_link_filter()."""
 
+    matrix_ks = False       # the sampled psfb accepts an n x n K_s (docs/psfb_sampled.md, Sec. 5)
+
     def __init__(self, model, gains, trajectory, period_s, base_dir=None):
         super().__init__(model, gains, trajectory, period_s, base_dir=base_dir)
-        self.link = LinkFilterAdaptation(gains, self.where, model, period_s, self.jj_t_pinv)
+        self.link = LinkFilterAdaptation(gains, self.where, model, period_s, self.jj_t_pinv,
+                                         matrix_ks=self.matrix_ks)
         self.yd0e0 = np.zeros(len(model.link_model.param_names))    # Y_d(0)^T e(0) of (3.102)
 
     def declare_link_filter(self) -> None:
@@ -77,8 +80,8 @@ class AdaptiveLinkLaw(ContinuousLaw):
         yd = lm.regressor(d[0], d[1], d[2])
         ydd = lm.regressor_dot(d[0], d[1], d[2], d[3])
         a = lk.desired_tension(e, ef, yd, phr)
-        a_dot0 = self.jj_t_pinv @ (-ydd @ phr + lk.k * lk.ks * (-lk.a3 * ef + lk.a2 * e)
-                                   - lk.ks * (-lk.a1 * e - lk.a2 * ef))
+        a_dot0 = self.jj_t_pinv @ (-ydd @ phr + lk.ks_mat @ (lk.k * (-lk.a3 * ef + lk.a2 * e)
+                                                             - (-lk.a1 * e - lk.a2 * ef)))
         f_d, _ = self.model.add_bias(a)
         f0 = a_dot0 + self.model.null_vector * self.model.bias_gradient(a) @ a_dot0
         return f_d, f0

@@ -47,8 +47,30 @@ from models.tendon import tendon_elongation
 from models.validate import ConfigError, as_float, gain
 
 
+def modal_link_gains(mass, omegas, zeta: float, filter_pole: float, k: float = 10.0,
+                     alpha3: float = 0.01) -> dict:
+    """Link gains of (3.10), (3.101) placed per eigen-direction of the nominal inertia matrix
+    (docs/psfb_sampled.md, Sec. 5). With e_f = h(s) e (the filter (3.101) is the same scalar
+    h for every link when k, a1, a2, a3 are), the link torque of (3.10) is
+    K_s (1 - k h(s)) e: stiffness K = a1 D and, below the filter pole lambda = k a2 + a3,
+    damping D = K_s k^2 / lambda. For M = V diag(m_i) V^T and natural frequencies omegas
+    (one per direction, lightest direction first):
+        K = V diag(omega_i^2 m_i) V^T,  a1 = omega_heaviest / (2 zeta),
+        K_s = (K / a1) lambda / k^2,     a2 = (lambda - a3) / k.
+    Returns YAML-ready values (K_s as a list of rows)."""
+    mass = np.atleast_2d(np.asarray(mass, dtype=float))
+    m, v = np.linalg.eigh(mass)
+    om = np.asarray(omegas, dtype=float)
+    stiff = v @ np.diag(om ** 2 * m) @ v.T
+    a1 = om[-1] / (2.0 * zeta)
+    ks = stiff / a1 * filter_pole / k ** 2
+    return {"alpha1": float(a1), "alpha2": float((filter_pole - alpha3) / k), "alpha3": alpha3,
+            "k": float(k), "Ks": np.round(ks, 6).tolist()}
+
+
 @register("psfb")
 class SampledPSFB(AdaptiveLinkLaw):
+    matrix_ks = True
     gain_keys = {"alpha1", "alpha2", "alpha3", "k", "Ks", "Gamma", "Kf", "KL", "J_design", "kappa",
                  "kf1", "kf2", "Gamma1", "phi1_hat0", "source"}
 

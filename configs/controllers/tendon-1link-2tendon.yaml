@@ -26,8 +26,8 @@ laws:
   psfb:                                # sampled-data PSFB at 1 kHz (issue 9; docs/psfb_sampled.md)
     # link loop: w_n = 40 rad/s, zeta = 0.7 on M = 0.004, filter pole k a2 + a3 = 150 rad/s
     # (one link: no link-link coupling mode, so a stiffer link loop than the 2-link rig's)
-    alpha1: 28.57                      # = w_n / (2 zeta): stiffness / damping
-    alpha2: 15.0
+    alpha1: 28.571429                  # = w_n / (2 zeta): stiffness / damping
+    alpha2: 14.999
     alpha3: 0.01
     k: 10
     Ks: [0.336]                        # = D 150 / k^2, D = 2 zeta w_n M

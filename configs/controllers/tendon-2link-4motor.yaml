@@ -35,12 +35,15 @@ laws:
     Gamma: [0.001, 0.005, 0.0007, 0.00001, 0.0001]
     source: Table 5.2
   psfb:                                # sampled-data PSFB at 1 kHz (issue 9; docs/psfb_sampled.md)
-    # link loop: w_n = 20 rad/s, zeta = 0.7 on M(q0) = diag(0.01, 0.003), filter pole 60 rad/s
-    alpha1: [14.29, 14.29]             # = w_n / (2 zeta): stiffness / damping
-    alpha2: [6.0, 6.0]                 # k a2 + a3 = 60 rad/s, the filter pole
+    # link gains placed per eigen-direction of the nominal M(q0) = [[0.01, 0.005], [0.005, 0.003]]
+    # (controllers.psfb_sampled.modal_link_gains(M, [70, 40], 0.7, 150)): heavy direction
+    # w_n = 40 rad/s, zeta = 0.7; light direction (links 1, 2 in opposition) w_n = 70 rad/s;
+    # filter pole k a2 + a3 = 150 rad/s.
+    alpha1: 28.571429
+    alpha2: 14.999
     alpha3: 0.01
     k: 10
-    Ks: [0.168, 0.0504]                # = D 60 / k^2, D = 2 zeta w_n M_ii
+    Ks: [[0.854658, 0.391846], [0.391846, 0.306074]]
     Gamma: [0.5, 0.5, 0.5, 0.05, 0.05]
     # tension loop: physical tendon spring kept (kappa = 1), damped through the velocity estimate
     kappa: 1.0
