@@ -33,7 +33,9 @@ RIGS = {"tendon-2link-4motor": "Ch.5, 2 links / 4 motors", "tendon-1link-2tendon
 CASES = {"nominal": (1.0, 1.0), "links +30 %, actuators +30 %": (1.3, 1.3),
          "links -30 %, actuators -30 %": (0.7, 0.7), "links +30 %, actuators -30 %": (1.3, 0.7),
          "links -30 %, actuators +30 %": (0.7, 1.3)}
-RATES = {"500 Hz": 0.002, "1 kHz": 0.001, "2 kHz": 0.0005}
+RATES = {"500 Hz (1 kHz gains)": ("tendon-2link-4motor", 0.002),
+         "500 Hz (tendon-2link-4motor-500hz gains)": ("tendon-2link-4motor-500hz", 0.002),
+         "1 kHz": ("tendon-2link-4motor", 0.001), "2 kHz (1 kHz gains)": ("tendon-2link-4motor", 0.0005)}
 
 
 def run_one(job):
@@ -94,9 +96,10 @@ def main(argv=None):
                 table(list(zip(CASES, out)), "true plant")
         if args.table in ("rates", "all"):
             for law in ("psfb", "pid"):
-                out = pool.map(run_one, [("tendon-2link-4motor", law, 1.0, 1.0, p, d) for p in RATES.values()])
-                print(f"{law} on tendon-2link-4motor at other control rates (1 kHz gains), {d:g} s")
-                table(list(zip(RATES, out)), "rate")
+                rates = {k: v for k, v in RATES.items() if law == "psfb" or not v[0].endswith("500hz")}
+                out = pool.map(run_one, [(cfg, law, 1.0, 1.0, p, d) for cfg, p in rates.values()])
+                print(f"{law} on tendon-2link-4motor at other control rates, {d:g} s")
+                table(list(zip(rates, out)), "rate")
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ from virtual_rig.tendon_plant import TendonPlant
 
 
 MARGINAL = 1e-5      # |mu| within 1 +- this: an integrator (e.g. an unexcited adaptation state)
+SLOW_RAD_S = 1.0     # modes slower than this outside the circle: estimate drift (see format_report)
 
 
 @dataclass
@@ -39,6 +40,8 @@ class Mode:
     s: complex
     block: str
     share: float
+    second: str = ""
+    second_share: float = 0.0
 
     @property
     def radius(self) -> float:
@@ -128,9 +131,11 @@ class SampledLoop:
             for name, size in self.blocks_all:
                 shares.append((float(v[i:i + size].sum()), name))
                 i += size
-            share, block = max(shares)
+            shares.sort(reverse=True)
+            (share, block), (share2, block2) = shares[0], shares[1]
             s = np.log(complex(mu[j])) / self.T if mu[j] != 0 else complex(-np.inf)
-            out.append(Mode(mu=complex(mu[j]), s=s, block=block, share=share))
+            out.append(Mode(mu=complex(mu[j]), s=s, block=block, share=share, second=block2,
+                            second_share=share2))
         out.sort(key=lambda md: -md.radius)
         return out
 
@@ -153,18 +158,22 @@ def analyze(exp: Experiment, t_lin: float = 0.0, law_name: str | None = None,
     if not finite:
         return {"law": loop.law.registry_name, "t_lin": kk * loop.T, "finite": False, "modes": []}
     modes = loop.modes(loop.jacobian(kk, z))
+    outside = [md for md in modes if md.radius > 1.0 + MARGINAL]
     return {"law": loop.law.registry_name, "t_lin": kk * loop.T, "finite": True, "modes": modes,
             "period_s": loop.T, "delay": loop.delay, "size": z.size,
-            "stable": bool(modes[0].radius < 1.0 + MARGINAL)}
+            "stable": not outside,
+            "slow_drift_only": bool(outside) and all(md.wn < SLOW_RAD_S for md in outside)}
 
 
 def format_report(res: dict, top: int = 12) -> list[str]:
     if not res["finite"]:
         return [f"[analyze] {res['law']}: the nominal sampled run left the finite numbers before "
                 f"t = {res['t_lin']:.3f} s; linearise earlier (--at)"]
+    verdict = ("stable" if res["stable"] else
+               f"slow drift only (|s| < {SLOW_RAD_S:g} rad/s)" if res["slow_drift_only"] else "UNSTABLE")
     lines = [f"[analyze] {res['law']}: sampled loop at t = {res['t_lin']:.3f} s, T = {res['period_s'] * 1e3:g} ms, "
              f"{res['delay']} period(s) of delay, {res['size']} states; largest |mu| = "
-             f"{res['modes'][0].radius:.6f} -> {'stable' if res['stable'] else 'UNSTABLE'}",
+             f"{res['modes'][0].radius:.6f} -> {verdict}",
              f"{'|mu|':>10} {'mu':>24} {'w_n [rad/s]':>12} {'zeta':>8}  mode lives in"]
     shown = 0
     seen = set()
@@ -176,8 +185,24 @@ def format_report(res: dict, top: int = 12) -> list[str]:
         mu = f"{md.mu.real:+.5f}{md.mu.imag:+.5f}j" if md.mu.imag else f"{md.mu.real:+.5f}"
         flag = ("  <-- outside the unit circle" if md.radius > 1.0 + MARGINAL else
                 "  (integrator: marginal)" if md.radius > 1.0 - MARGINAL else "")
-        lines.append(f"{md.radius:10.6f} {mu:>24} {md.wn:12.1f} {md.zeta:8.3f}  {md.block} ({100 * md.share:.0f} %){flag}")
+        lines.append(f"{md.radius:10.6f} {mu:>24} {md.wn:12.1f} {md.zeta:8.3f}  {_where(md)}{flag}")
         shown += 1
         if shown >= top:
             break
+    if res["slow_drift_only"]:
+        lines.append(f"every mode outside the circle is slower than {SLOW_RAD_S:g} rad/s: with adaptation on "
+                     f"that is the estimates drifting at this frozen instant; the adaptation-frozen run "
+                     f"and a simulation decide (docs/psfb_sampled.md, Sec. 4)")
+    osc = [md for md in res["modes"] if abs(md.mu.imag) > 1e-9 and md.wn > 1.0]
+    if osc:
+        md = min(osc, key=lambda m: m.zeta)
+        lines.append(f"least damped oscillation: w_n = {md.wn:.1f} rad/s, zeta = {md.zeta:.3f}, "
+                     f"|mu| = {md.radius:.6f}, in {_where(md)}")
     return lines
+
+
+def _where(md: Mode) -> str:
+    out = f"{md.block} ({100 * md.share:.0f} %)"
+    if md.second_share >= 0.1:
+        out += f", {md.second} ({100 * md.second_share:.0f} %)"
+    return out

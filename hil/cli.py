@@ -329,7 +329,7 @@ def cmd_analyze(args) -> int:
             lines[0] = lines[0].replace("[analyze] ", f"[analyze] ({label}) ")
             print("\n".join(lines), flush=True)
             rows.append(res)
-    unstable = [r for r in rows if not r.get("stable", False)]
+    unstable = [r for r in rows if not r.get("stable", False) and not r.get("slow_drift_only", False)]
     if args.strict and unstable:
         return 4
     return 0
@@ -438,7 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--top", type=int, default=10, help="modes to print (largest |mu| first)")
     p.add_argument("--with-adaptation-only", action="store_true",
                    help="skip the analysis with the adaptation gains frozen at 0")
-    p.add_argument("--strict", action="store_true", help="exit 4 if any analysed loop is unstable")
+    p.add_argument("--strict", action="store_true",
+                   help="exit 4 if an analysed loop has a mode outside the unit circle faster than 1 rad/s")
     p.set_defaults(func=cmd_analyze)
     p = sub.add_parser("demo", help="Ch.5 experiment with PSFB, feed-forward and PID over a loopback bus")
     p.add_argument("--config", default="tendon-2link-4motor")

@@ -34,17 +34,18 @@ def test_sampled_psfb_loop_is_inside_the_unit_circle(config):
     assert moving[0].radius < 0.999
 
 
-def test_zero_spring_weight_is_what_breaks_the_sampled_tension_loop():
-    """kappa = 0 cancels the tendon spring with the measured tension and replaces it by delayed
-    feedback; with the same K_L, K_f the sampled loop then has less margin than with kappa = 1
-    (docs/psfb_sampled.md, Sec. 4)."""
-    def worst(kappa, kf):
+def test_cancelling_the_tendon_spring_breaks_the_sampled_tension_loop():
+    """kappa = 0 cancels the tendon spring with the measured tension (S.3) and leaves only the
+    delayed feedback K_L K_f to rebuild the stiffness: with the shipped K_L, K_f the sampled
+    loop leaves the unit circle; kappa = 1 (the spring kept) is inside (docs/psfb_sampled.md)."""
+    def verdict(kappa):
         exp = _exp()
-        exp.laws["psfb"] = changed_gains(exp, "psfb", {"kappa": kappa, "Kf": kf})
-        res = analyze(freeze_adaptation(exp, "psfb"), 0.5, "psfb")
-        return max(md.radius for md in res["modes"] if abs(md.radius - 1.0) > 1e-5 and md.wn > 50)
-    assert worst(1.0, 60.0) < 1.0
-    assert worst(0.0, 300.0) > worst(1.0, 60.0)
+        exp.laws["psfb"] = changed_gains(exp, "psfb", {"kappa": kappa})
+        return analyze(freeze_adaptation(exp, "psfb"), 0.5, "psfb")
+    assert verdict(1.0)["stable"]
+    res = verdict(0.0)
+    assert not res["stable"] and not res["slow_drift_only"]
+    assert res["modes"][0].block == "motor theta'"
 
 
 def test_jacobian_predicts_a_small_perturbation():

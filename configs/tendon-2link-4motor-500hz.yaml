@@ -1,0 +1,18 @@
+# The Ch.5 experiment with the controller at 500 Hz (T = 2 ms), psfb re-placed for that rate
+# with `hil analyze tendon-2link-4motor-500hz` (docs/psfb_sampled.md, Sec. 6): the 1 kHz set
+# leaves the unit circle at 2 ms (|mu| = 1.043 at 366 rad/s).
+base: tendon-2link-4motor.yaml
+name: tendon-2link-4motor-500hz
+controller: psfb
+run: {period_s: 0.002, watchdog_s: 0.1}
+gains:
+  # modal_link_gains(M(q0), [50, 30], 0.7, 100): heavy 30 rad/s, light 50 rad/s, pole 100 rad/s
+  alpha1: 21.428571
+  alpha2: 9.999
+  k: 10
+  Ks: [[0.426317, 0.197866], [0.197866, 0.149304]]
+  KL: 80
+  Kf: 20
+  kf1: 2000                  # observer double pole at 1000 rad/s
+  kf2: 1.0e+6
+  source: 500 Hz set placed with hil analyze (docs/psfb_sampled.md, Sec. 6)
