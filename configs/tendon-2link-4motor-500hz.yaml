@@ -13,6 +13,6 @@ gains:
   Ks: [[0.426317, 0.197866], [0.197866, 0.149304]]
   KL: 80
   Kf: 20
-  kf1: 2000                  # observer double pole at 1000 rad/s
-  kf2: 1.0e+6
+  kf1: 3000                  # observer double pole at 1500 rad/s (w_o T = 3)
+  kf2: 2.25e+6
   source: 500 Hz set placed with hil analyze (docs/psfb_sampled.md, Sec. 6)

@@ -21,7 +21,7 @@ parameters phi_r and the actuator parameters phi_1 = [J; B].
     z = theta'_hat - omega_d                          velocity error ~ eta_L (3.46)
     tau_a = R_a f - kappa R_a eta_f + J_hat a_d + B_hat w_d - K_L J_n z      (S.3) ~ (3.55)
     a_d = -J_j q_d'' / R_a,  w_d = (F_0/G - J_j q_d') / R_a   (smooth desired motor motion)
-    phi_hat_1' = -Gamma_1 [a_d; w_d] z                (S.5) ~ (3.51)
+    phi_hat_1' = -Gamma_1 [a_d; w_d] z                (S.5) ~ (3.51), projected onto J, B >= 0
 
 K_f, K_L are rates (1/s) of the tension and velocity loops; J_n (kg m^2) is the inertia the
 engineer designs the loop for (the feedback gain K_L J_n is in N m s/rad and does not depend
@@ -52,8 +52,9 @@ def modal_link_gains(mass, omegas, zeta: float, filter_pole: float, k: float = 1
     """Link gains of (3.10), (3.101) placed per eigen-direction of the nominal inertia matrix
     (docs/psfb_sampled.md, Sec. 5). With e_f = h(s) e (the filter (3.101) is the same scalar
     h for every link when k, a1, a2, a3 are), the link torque of (3.10) is
-    K_s (1 - k h(s)) e: stiffness K = a1 D and, below the filter pole lambda = k a2 + a3,
-    damping D = K_s k^2 / lambda. For M = V diag(m_i) V^T and natural frequencies omegas
+    K_s ((1 + k^2) s + a3 + k^2 a1)/(s + lambda) e, lambda = k a2 + a3: sized here with the
+    leading terms, stiffness K = a1 D and damping D = K_s k^2 / lambda (the realised damping
+    is D (1 + 1/k^2 - a1/lambda), docs Sec. 5). For M = V diag(m_i) V^T and natural frequencies omegas
     (one per direction, lightest direction first):
         K = V diag(omega_i^2 m_i) V^T,  a1 = omega_heaviest / (2 zeta),
         K_s = (K / a1) lambda / k^2,     a2 = (lambda - a3) / k.
@@ -123,10 +124,11 @@ class SampledPSFB(AdaptiveLinkLaw):
         z = thd_hat - omega_d
         a_d = -(jj @ d[2]) / ra
         w_d = (f0 / g - jj @ d[1]) / ra
-        ph1 = xs["phi1"]
+        ph1 = np.maximum(xs["phi1"], 0.0)                # J, B > 0: projected estimates
         tau = (ra * f - self.kappa * ra * eta_f + ph1[:m] * a_d + ph1[m:] * w_d
                - self.kv * z)                                              # (S.3)
         ph1_dot = -self.gamma1 * np.concatenate([a_d * z, w_d * z])        # (S.5)
+        ph1_dot = np.where((xs["phi1"] <= 0.0) & (ph1_dot < 0.0), 0.0, ph1_dot)   # projection
         return dict(xs=xs, e=e, ef=ef, yd=yd, ydd=ydd, phr=phr, f_d=f_d, eta_f=eta_f, g=g,
                     thd_hat=thd_hat, omega_d=omega_d, z=z, tau=tau, ph1_dot=ph1_dot)
 

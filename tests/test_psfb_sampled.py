@@ -124,3 +124,46 @@ def test_analyze_cli(tmp_path):
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "hil: error:" in r.stderr
     r = hil("analyze", "tendon-1link-2tendon", "--period", "-1")
     assert r.returncode == 2 and "--period" in r.stderr
+
+
+def test_shipped_link_gains_are_the_documented_modal_design():
+    from controllers.psfb_sampled import modal_link_gains
+    exp = _exp()
+    rig = exp.rig_params()
+    mass = rig.link_model.mass_matrix(rig.phi, rig.q0)           # the nominal M(q0) of the YAML comment
+    np.testing.assert_allclose(mass, [[0.01, 0.005], [0.005, 0.003]])
+    want = modal_link_gains(mass, [70.0, 40.0], 0.7, 150.0)
+    got = exp.gains("psfb")
+    np.testing.assert_allclose(got["Ks"], want["Ks"], rtol=1e-6)
+    assert abs(got["alpha1"] - want["alpha1"]) < 1e-5 and got["alpha2"] == pytest.approx(want["alpha2"])
+    # K = V diag(w^2 m) V^T: the light direction of M gets 70 rad/s, the heavy one 40 rad/s
+    ks = np.array(want["Ks"])
+    lam, k, a1 = 150.0, 10.0, want["alpha1"]
+    stiff = ks * a1 * k ** 2 / lam
+    m, v = np.linalg.eigh(mass)
+    np.testing.assert_allclose(np.diag(v.T @ stiff @ v) / m, [70.0 ** 2, 40.0 ** 2], rtol=1e-5)
+
+
+def test_link_law_is_the_pd_of_docs_sec5():
+    """K_s (e - k e_f) = K_s ((1 + k^2) s + a3 + k^2 a1)/(s + lambda) e (docs/psfb_sampled.md,
+    Sec. 5), checked against the sampled filter (3.101) driven by a sine."""
+    exp = _exp()
+    law = exp.make_law("psfb")
+    lk = law.link
+    k, a1, a3, lam = lk.k[0], lk.a1[0], lk.a3[0], lk.lam[0]
+    w = 2 * np.pi                             # 1 Hz; the 3..6 s window holds whole periods
+    t = np.arange(0.0, 6.0, law.period_s)
+    e = np.sin(w * t)
+    lk.w = np.zeros(2)
+    out = []
+    for ei in e:
+        ev = np.array([ei, ei])
+        out.append((ev - lk.k * lk.e_f(ev))[0])
+        lk.advance(ev, lk.e_f(ev), np.zeros((2, 5)), np.zeros((2, 5)))
+    out = np.array(out)[t > 3.0]              # steady state
+    tt = t[t > 3.0]
+    s = 1j * w
+    want = ((1 + k ** 2) * s + a3 + k ** 2 * a1) / (s + lam)
+    got = 2j * np.mean(out * np.exp(-1j * w * tt))   # out = Im(G e^{jwt}) -> G
+    np.testing.assert_allclose(abs(got), abs(want), rtol=0.02)
+    np.testing.assert_allclose(np.angle(got), np.angle(want), atol=0.02)

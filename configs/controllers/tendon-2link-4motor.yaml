@@ -50,8 +50,8 @@ laws:
     KL: 250                            # 1/s; K_L J_n = 5e-3 N m s/rad
     Kf: 60                             # 1/s
     J_design: 2.0e-5                   # kg m^2, the engineer's nominal motor + pulley inertia
-    kf1: 3000                          # A_0 (3.24) as a velocity observer: double pole at 1500 rad/s
-    kf2: 2.25e+6
+    kf1: 6000                          # A_0 (3.24) as a velocity observer: double pole at 3000 rad/s
+    kf2: 9.0e+6                        # (w_o T = 3: the RMS minimum of a w_o sweep, docs/psfb_sampled.md)
     Gamma1: 1.0e-5                     # J, B adaptation (S.5), from zero
     source: placed with `hil analyze` (docs/psfb_sampled.md, Sec. 4)
   psfb-thesis:                              # Table 5.4

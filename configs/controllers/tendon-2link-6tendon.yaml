@@ -39,8 +39,8 @@ laws:
     KL: 250                            # 1/s
     Kf: 60                             # 1/s
     J_design: 1.0e-6                   # kg m^2, nominal motor (+ pulley) inertia the loop is designed for
-    kf1: 3000                          # A_0 (3.24) as a velocity observer: double pole at 1500 rad/s
-    kf2: 2.25e+6
+    kf1: 6000                          # A_0 (3.24) as a velocity observer: double pole at 3000 rad/s
+    kf2: 9.0e+6                        # (w_o T = 3: the RMS minimum of a w_o sweep, docs/psfb_sampled.md)
     Gamma1: 1.0e-7                     # J = 1e-6 here: 1e-5 drove B_hat to -1.7e-3 (7x |B|) in 20 s
     source: placed with `hil analyze` (docs/psfb_sampled.md, Sec. 4)
   psfb-thesis:                              # Table 4.3
