@@ -54,10 +54,10 @@ def main(argv=None):
     exp = load_experiment(args.config)
     meas = measurements(exp, args.steps + 500, np.random.default_rng(0))
     results = {}
-    for name in ("pid", "feedforward", "psfb"):
+    for name in ("pid", "feedforward", "psfb-thesis", "psfb"):
         if name in exp.laws:
             results[name] = time_law(exp, name, meas)
-    law = exp.make_law("psfb")
+    law = exp.make_law("psfb-thesis")
     law.reference = True
     law.reset(meas[0])
     dt = []
@@ -65,13 +65,13 @@ def main(argv=None):
         t0 = time.perf_counter_ns()
         law.step(mm.t, mm)
         dt.append((time.perf_counter_ns() - t0) / 1e3)
-    results["psfb (complex-step reference)"] = np.array(dt)
+    results["psfb-thesis (complex-step ref.)"] = np.array(dt)
     pid_med = np.median(results["pid"])
     print(f"law step on {args.config} ({len(meas) - 500} steps each; us)")
     print(f"{'law':34s} {'median':>8s} {'p99':>8s} {'x PID':>7s}")
     for name, d in results.items():
         print(f"{name:34s} {np.median(d):8.1f} {np.percentile(d, 99):8.1f} {np.median(d) / pid_med:7.1f}")
-    print("target (issue 8): PSFB median <= 50 us")
+    print("target (issue 8): psfb-thesis median <= 50 us")
 
 
 if __name__ == "__main__":

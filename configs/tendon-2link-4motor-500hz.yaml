@@ -1,6 +1,8 @@
-# The Ch.5 experiment with the controller at 500 Hz (T = 2 ms), psfb re-placed for that rate
-# with `hil analyze tendon-2link-4motor-500hz` (docs/psfb_sampled.md, Sec. 6): the 1 kHz set
-# leaves the unit circle at 2 ms (|mu| = 1.043 at 366 rad/s).
+# The Ch.5 experiment with the controller at 500 Hz (T = 2 ms), psfb placed for that rate
+# with `hil analyze tendon-2link-4motor-500hz` (docs/psfb_sampled.md, Sec. 6): a slower, more
+# damped set (least damped zeta 0.215 against 0.173 for the 1 kHz set run at 2 ms). Since
+# the 1 kHz set's observer went to 3000 rad/s that set is stable at 2 ms too and tracks
+# better there (0.052/0.088 deg RMS against 0.089/0.142 with this one).
 base: tendon-2link-4motor.yaml
 name: tendon-2link-4motor-500hz
 controller: psfb
