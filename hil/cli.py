@@ -36,9 +36,22 @@ def _experiment(args):
                               pacing=getattr(args, "pacing", None))
 
 
+def parse_bus_option(text: str) -> dict:
+    """`--bus INTERFACE[:CHANNEL]`, e.g. socketcan:vcan0, socketcan:can0, virtual:x."""
+    iface, _, channel = text.partition(":")
+    if not iface:
+        raise ConfigError(f"--bus {text!r}: expected INTERFACE[:CHANNEL], e.g. socketcan:can0")
+    cfg = {"interface": iface}
+    if channel:
+        cfg["channel"] = channel
+    return cfg
+
+
 def _bus_cfg(args, exp) -> dict:
     if getattr(args, "bus_json", None):
         return json.loads(args.bus_json)
+    if getattr(args, "bus", None):
+        return parse_bus_option(args.bus)
     return resolve_auto(exp.bus)
 
 
@@ -105,6 +118,15 @@ def _print_summary(s: dict, out: Path) -> None:
 
 
 # ----------------------------------------------------------------------------- nodes
+def ended_text(exc: BaseException | None) -> str:
+    """How a node's run ended, for rig.json / summary.json."""
+    if exc is None:
+        return "done"
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted (SIGINT/SIGTERM)"
+    return f"error: {exc}"
+
+
 def cmd_rig(args) -> int:
     from virtual_rig.node import run_rig
     from virtual_rig.tendon_rig import TendonRigCore
@@ -124,8 +146,9 @@ def cmd_rig(args) -> int:
               f"{exp.run.duration_s:g} s at {1 / exp.run.period_s:g} Hz", file=sys.stderr, flush=True)
         run_rig(core, bus, n_periods(exp), lockstep=exp.run.pacing == "lockstep",
                 lockstep_timeout_s=exp.run.lockstep_timeout_s, startup_timeout_s=exp.run.startup_timeout_s,
-                progress=_progress("[rig]") if args.progress else None, on_frame=log)
-    except Exception as exc:  # noqa: BLE001 - re-raised below after the files are written
+                progress=_progress("[rig]") if args.progress else None, on_frame=log,
+                tx_queue_full_s=exp.run.tx_queue_full_s)
+    except BaseException as exc:  # noqa: BLE001 - re-raised below after the files are written
         err = exc
         raise
     finally:
@@ -137,7 +160,7 @@ def cmd_rig(args) -> int:
             import numpy as np
             np.savez(out / "rig_truth.npz", **core.truth())
             summ = core.summary()
-            summ["ended"] = "error: " + str(err) if err else "done"
+            summ["ended"] = ended_text(err)
             (out / "rig.json").write_text(json.dumps(summ, indent=2) + "\n")
     return 0
 
@@ -158,32 +181,56 @@ def cmd_control(args) -> int:
     if log_path is not None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
     log = FrameLog(log_path)
+    dry = bool(getattr(args, "dry_run", False))
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    would_path = (out / "would_command.log") if (dry and out is not None) else None
+    would_log = FrameLog(would_path)
     bus = open_bus(bus_cfg)
     ended = "error"
+
+    def warn(line):
+        print(f"[control] {line}", file=sys.stderr, flush=True)
+
     try:
-        print(f"[control] {exp.law} on {describe(bus_cfg)}", file=sys.stderr, flush=True)
+        print(f"[control] {exp.law} on {describe(bus_cfg)}"
+              + (" -- DRY RUN: amplifiers kept disabled, no command frame is sent" if dry else ""),
+              file=sys.stderr, flush=True)
         ended = run_controller(core, bus, duration_s=exp.run.duration_s,
                                startup_timeout_s=exp.run.startup_timeout_s,
                                sensor_timeout_s=max(exp.run.sensor_timeout_s,
                                                     exp.run.lockstep_timeout_s if exp.run.pacing == "lockstep" else 0),
-                               log=log, progress=_progress("[control]") if args.progress else None)
+                               tx_queue_full_s=exp.run.tx_queue_full_s,
+                               log=log, progress=_progress("[control]") if args.progress else None,
+                               dry_run=dry, would_log=would_log, warn=warn)
+    except BaseException as exc:  # noqa: BLE001 - recorded in summary.json, re-raised for the exit code
+        ended = ended_text(exc)
+        raise
     finally:
         try:
-            bus.send(core.enable_frame(False))         # leave the amplifiers disabled
+            off = core.enable_frame(False)             # leave the amplifiers disabled
+            bus.send(off)
+            off.timestamp, off.is_rx = time.time(), False
+            log(off)
         except Exception:  # noqa: BLE001 - bus may already be gone; nothing else to do
             pass
         bus.shutdown()
         log.close()
+        would_log.close()
         if out is not None:
             summary = core.summary()
-            summary.update({"config": str(exp.path), "mode": "bus", "bus": describe(bus_cfg),
+            summary.update({"config": str(exp.path), "mode": "dry-run" if dry else "bus",
+                            "bus": describe(bus_cfg),
                             "pacing": exp.run.pacing, "period_s": exp.run.period_s, "ended": ended,
                             "frames_logged": log.count, "frame_log": str(log_path) if log_path else None,
+                            "dry_run": dry, "would_command_frames": would_log.count if dry else 0,
+                            "would_command_log": str(would_path) if would_path else None,
                             "deadline_misses": None})
             res = core.results()
             write_results(out, res, summary)
             if len(res["t"]):
-                plot_results(out, res, f"{exp.name} / {exp.law} (bus, {exp.run.pacing})")
+                title = f"{exp.name} / {exp.law} ({'DRY RUN, not applied' if dry else 'bus'}, {exp.run.pacing})"
+                plot_results(out, res, title)
     return 0
 
 
@@ -222,7 +269,9 @@ def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=Non
                 break
             time.sleep(0.05)
         if failed:
-            time.sleep(0.5)                           # let the other node notice and save
+            grace = time.monotonic() + 3.0            # let the other node notice and save
+            while time.monotonic() < grace and any(p.poll() is None for p in procs.values()):
+                time.sleep(0.05)
             for p in procs.values():
                 if p.poll() is None:
                     p.terminate()
@@ -272,6 +321,8 @@ def auto_transport(exp) -> tuple[dict | None, bool]:
 def cmd_run(args) -> int:
     out = Path(args.out)
     bus_cfg = json.loads(args.bus_json) if args.bus_json else None
+    if bus_cfg is None and args.bus:
+        bus_cfg = parse_bus_option(args.bus)
     if bus_cfg is None:
         exp = load_experiment(args.config)
         bus_cfg, netns = auto_transport(exp)
@@ -403,6 +454,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--duration", type=float, help="run length in s (overrides the config)")
         p.add_argument("--pacing", choices=PACINGS, help="rig pacing (overrides the config)")
         p.add_argument("--out", required=out_required, help="output directory")
+        p.add_argument("--bus", help="python-can INTERFACE[:CHANNEL], e.g. socketcan:vcan0 or "
+                                     "socketcan:can0 (overrides the config's bus:)")
         p.add_argument("--bus-json", help=argparse.SUPPRESS)
 
     p = sub.add_parser("sim", help="offline run: same rig and controller objects, no bus")
@@ -420,6 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     p.add_argument("--log", help="frame log path (default OUT/frames.log); suffix picks the format")
     p.add_argument("--progress", action="store_true")
+    p.add_argument("--dry-run", action="store_true",
+                   help="decode the live sensor frames and run the law, but keep the amplifiers "
+                        "disabled and send no command (they go to OUT/would_command.log)")
     p.set_defaults(func=cmd_control)
     p = sub.add_parser("run", help="spawn rig and controller processes over the bus, write results")
     common(p, out_required=True)

@@ -70,13 +70,16 @@ class RunSettings:
     lockstep_timeout_s: float = 10.0
     startup_timeout_s: float = 30.0
     sensor_timeout_s: float = 2.0
+    # how long a node retries a frame the kernel refuses with ENOBUFS (transmit queue
+    # full) before it stops with an error; a healthy 1 Mbit/s bus drains a frame in ~0.13 ms
+    tx_queue_full_s: float = 0.1
 
     @classmethod
     def from_dict(cls, d: dict, where="run") -> "RunSettings":
         no_extra_keys(d, set(cls.__dataclass_fields__), where)
         out = cls()
         for key in ("duration_s", "period_s", "watchdog_s", "lockstep_timeout_s",
-                    "startup_timeout_s", "sensor_timeout_s"):
+                    "startup_timeout_s", "sensor_timeout_s", "tx_queue_full_s"):
             if key in d:
                 setattr(out, key, as_float(d[key], f"{where}.{key}", positive=True))
         if "pacing" in d:

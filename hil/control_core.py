@@ -29,6 +29,7 @@ class TendonControllerCore:
         self.clamp_counts = np.zeros(codec.layout.m, dtype=int)
         self.unknown_ids = 0
         self.own_id_received = 0
+        self.transport: dict = {"tx_enobufs": 0, "error_frames": {}}   # filled by the bus node
         self.rig_state: int | None = None
         self.rig_watchdog = False
         self.rec: dict[str, list] = {k: [] for k in
@@ -132,6 +133,8 @@ class TendonControllerCore:
             "sensor_frames": dict(self.assembler.counts),
             "unknown_ids": int(self.unknown_ids),
             "own_id_frames_received": int(self.own_id_received),
+            "transport": {"tx_enobufs": int(self.transport.get("tx_enobufs", 0)),
+                          "error_frames": dict(self.transport.get("error_frames", {}))},
             "compute_us_p50": float(np.percentile(comp, 50) * 1e6) if len(comp) else None,
             "compute_us_p99": float(np.percentile(comp, 99) * 1e6) if len(comp) else None,
         }

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import can
 
+from drivers.canio import TxQueueFull, count_error_frame, is_bus_off, send_frame
 from hil.control_core import TendonControllerCore
 
 
@@ -35,23 +36,37 @@ class FrameLog:
 
 def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: float,
                    startup_timeout_s: float = 30.0, sensor_timeout_s: float = 2.0,
-                   log: FrameLog | None = None, progress=None, stop=lambda: False) -> str:
-    """Returns how the run ended: 'done' (rig reported DONE), 'duration' or 'stopped'."""
+                   tx_queue_full_s: float = 0.1, log: FrameLog | None = None, progress=None,
+                   stop=lambda: False, dry_run: bool = False, would_log: FrameLog | None = None,
+                   warn=None) -> str:
+    """Returns how the run ended: 'done' (rig reported DONE), 'duration' or 'stopped'.
+
+    dry_run: decode the sensor frames and run the law as usual, but never send a command
+    frame: the amplifiers are kept disabled (CTRL_AmpEnable all 0, repeated), CTRL_Status
+    says DRYRUN, and the command frames the law produced go to `would_log` instead of the
+    bus. Transport counters (ENOBUFS retries, error frames by class) are kept in
+    core.transport; a bus-off error frame or a transmit queue that stays full for
+    `tx_queue_full_s` ends the run with ControlNodeError."""
     log = log or FrameLog(None)
+    would_log = would_log or FrameLog(None)
+    counts = core.transport
 
     def send(msg):
         try:
-            bus.send(msg)
+            send_frame(bus, msg, retry_s=tx_queue_full_s, counts=counts)
+        except TxQueueFull as exc:
+            raise ControlNodeError(f"bus send failed: {exc}") from None
         except can.CanError as exc:
             raise ControlNodeError(f"bus send failed: {exc}") from None
         msg.timestamp = time.time()
         msg.is_rx = False
         log(msg)
 
+    run_state = "DRYRUN" if dry_run else "RUNNING"
     status_every = max(1, int(round(0.01 / core.T)))
     enable_every = max(1, int(round(0.1 / core.T)))
-    send(core.enable_frame(True))
-    send(core.status_frame("READY"))
+    send(core.enable_frame(not dry_run))
+    send(core.status_frame("DRYRUN" if dry_run else "READY"))
     started = False
     start_deadline = time.monotonic() + startup_timeout_s
     next_ready = time.monotonic() + 0.01
@@ -67,8 +82,8 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
             if now > start_deadline:
                 raise ControlNodeError(f"no sensor frames from the rig within {startup_timeout_s:g} s")
             if now >= next_ready:                 # a rig may join late: repeat both
-                send(core.enable_frame(True))
-                send(core.status_frame("READY"))
+                send(core.enable_frame(not dry_run))
+                send(core.status_frame("DRYRUN" if dry_run else "READY"))
                 next_ready = now + 0.01
             timeout = 0.01
         else:
@@ -82,7 +97,14 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
             raise ControlNodeError(f"bus receive failed: {exc}") from None
         if msg is None:
             continue
-        if msg.arbitration_id in own_ids and not msg.is_error_frame:
+        if msg.is_error_frame:
+            log(msg)
+            names = count_error_frame(msg, counts, warn)
+            if is_bus_off(names):
+                raise ControlNodeError(f"bus off (error frame id 0x{msg.arbitration_id:08X}): "
+                                       f"this node can no longer send")
+            continue
+        if msg.arbitration_id in own_ids:
             # our own frame echoed back (udp_multicast loops back) or a foreign node
             # sending with our ids: not logged twice, counted
             core.own_id_received += 1
@@ -91,14 +113,18 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
         log(msg)
         replies = core.handle(msg)
         for r in replies:
-            send(r)
+            if dry_run:
+                r.timestamp = time.time()
+                would_log(r)
+            else:
+                send(r)
         if replies:
             started = True
             k = core.k
             if k // status_every != last_k // status_every:
-                send(core.status_frame("RUNNING"))
+                send(core.status_frame(run_state))
             if k // enable_every != last_k // enable_every and k > 0:
-                send(core.enable_frame(True))
+                send(core.enable_frame(not dry_run))
             if progress is not None and k // 1000 != last_k // 1000:
                 progress(k, total)
             last_k = k

@@ -54,34 +54,36 @@ def test_lockstep_over_udp_multicast_equals_offline(tmp_path, law):
         fid, data = frame.split("#")
         db.decode_message(int(fid, 16), bytes.fromhex(data))
     r2 = subprocess.run([sys.executable, "-m", "cantools", "decode", str(ROOT / "dbc" / "tendon_rig.dbc")],
-                        input="\n".join(lines[:50]) + "\n", capture_output=True, text=True)
+                        input="\n".join(lines[:30] + [ln for ln in lines if " 100#" in ln][:20]) + "\n",
+                        capture_output=True, text=True)
     assert r2.returncode == 0 and "Unknown frame id" not in r2.stdout and "RIG_EncoderA(" in r2.stdout
 
 
 @needs_netns
 def test_realtime_two_processes_track(tmp_path):
-    """Real-time pacing at 500 Hz with the open-loop replay law (bias torques from
+    """Real-time pacing at 100 Hz with the open-loop replay law (bias torques from
     tests/data/replay_bias.csv), so the assertions are about pacing, not loop quality.
-    The untuned Python rig cannot yet hold 1 kHz in real time on this 2-core machine;
-    that is the real-time issue's work."""
+    100 Hz leaves a 10 ms budget per period, so the assertions hold on a slow machine too
+    (one seen here ran Python 5x slower than usual and missed every 2 ms period); holding
+    1 kHz in real time is the real-time issue's work."""
     import yaml
     cfg = yaml.safe_load(CONFIG.read_text())
     cfg["rig"] = str(CONFIG.parent / cfg["rig"])
     cfg["controller_file"] = str(CONFIG.parent / cfg["controller_file"])
-    cfg["run"]["period_s"] = 0.002
+    cfg["run"]["period_s"] = 0.01
     path = tmp_path / "rt.yaml"
     path.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "rt"
-    r = _hil("run", "--config", str(path), "--controller", "replay", "--duration", "2.0", "--pacing",
+    r = _hil("run", "--config", str(path), "--controller", "replay", "--duration", "5.0", "--pacing",
              "realtime", "--out", str(out), "--bus-json", json.dumps(MULTICAST_BUS), netns=True)
     assert r.returncode == 0, r.stderr
     s = json.loads((out / "summary.json").read_text())
     # behaviour of the pacing, not its quality: every period ran, misses are counted by the
     # rig, the watchdog did not trip, the loop closed (tracking quality at 1 kHz in real
     # time is the real-time issue's work; see the closing note of the spine issue)
-    assert s["periods"] == 1000 and s["rig"]["periods"] == 1000
+    assert s["periods"] == 500 and s["rig"]["periods"] == 500
     assert s["pacing"] == "realtime"
-    assert isinstance(s["deadline_misses"], int) and s["deadline_misses"] < 300
+    assert isinstance(s["deadline_misses"], int) and s["deadline_misses"] < 100
     assert s["rig"]["watchdog_trips"] == 0
     ten = np.load(out / "results.npz")["tension"]
     late = ten[len(ten) // 2:]                      # after the start-up transient

@@ -9,10 +9,12 @@ real-time: period boundaries on the monotonic clock; commands that arrive during
 """
 from __future__ import annotations
 
+import sys
 import time
 
 import can
 
+from drivers.canio import TxQueueFull, count_error_frame, is_bus_off, send_frame
 from virtual_rig.tendon_rig import TendonRigCore
 
 
@@ -20,27 +22,49 @@ class RigNodeError(Exception):
     """The rig node stopped for a reason outside the plant (silent controller, dead bus)."""
 
 
-def _send(bus: can.BusABC, msg: can.Message, on_frame=None) -> None:
-    try:
-        bus.send(msg)
-    except can.CanError as exc:
-        raise RigNodeError(f"bus send failed: {exc}") from None
-    if on_frame is not None:
-        msg.timestamp = time.time()
-        msg.is_rx = False
-        on_frame(msg)
+def _warn(line: str) -> None:
+    print(f"[rig] {line}", file=sys.stderr, flush=True)
 
 
-def _recv(bus: can.BusABC, timeout: float):
-    try:
-        return bus.recv(timeout=max(0.0, timeout))
-    except can.CanError as exc:
-        raise RigNodeError(f"bus receive failed: {exc}") from None
+class RigLink:
+    """The rig node's side of the bus: sends with a bounded ENOBUFS retry, logs every frame
+    through `on_frame`, counts ENOBUFS retries and error frames (by class) in
+    core.transport (rig.json), ends the run on bus-off."""
+
+    def __init__(self, bus: can.BusABC, core: TendonRigCore, on_frame=None, tx_queue_full_s: float = 0.1):
+        self.bus, self.core, self.on_frame, self.retry_s = bus, core, on_frame, tx_queue_full_s
+
+    def send(self, msg: can.Message) -> None:
+        try:
+            send_frame(self.bus, msg, retry_s=self.retry_s, counts=self.core.transport)
+        except (TxQueueFull, can.CanError) as exc:
+            raise RigNodeError(f"bus send failed: {exc}") from None
+        if self.on_frame is not None:
+            msg.timestamp = time.time()
+            msg.is_rx = False
+            self.on_frame(msg)
+
+    def recv(self, timeout: float):
+        """One frame for the core, or None at timeout; error frames are not passed on."""
+        deadline = time.monotonic() + max(0.0, timeout)
+        while True:
+            try:
+                msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
+            except can.CanError as exc:
+                raise RigNodeError(f"bus receive failed: {exc}") from None
+            if msg is None or not msg.is_error_frame:
+                return msg
+            if self.on_frame is not None:
+                self.on_frame(msg)
+            if is_bus_off(count_error_frame(msg, self.core.transport, _warn)):
+                raise RigNodeError(f"bus off (error frame id 0x{msg.arbitration_id:08X}): "
+                                   f"the rig node can no longer send")
 
 
-def wait_for_controller(core: TendonRigCore, bus, timeout_s: float, on_frame=None) -> None:
+def wait_for_controller(link: RigLink, timeout_s: float) -> None:
     """Announce WAITING every 10 ms until the controller has sent its amplifier-enable frame
     and reports READY/RUNNING/DRYRUN (the controller repeats both while it waits)."""
+    core = link.core
     deadline = time.monotonic() + timeout_s
     next_status = 0.0
     while core.controller_state not in (1, 2, 5) or not core.enable_seen:
@@ -48,17 +72,18 @@ def wait_for_controller(core: TendonRigCore, bus, timeout_s: float, on_frame=Non
         if now > deadline:
             raise RigNodeError(f"no controller heartbeat (CTRL_Status READY) within {timeout_s:g} s")
         if now >= next_status:
-            _send(bus, core.status_frame("WAITING"), on_frame)
+            link.send(core.status_frame("WAITING"))
             next_status = now + 0.01
-        msg = _recv(bus, min(0.01, deadline - now))
+        msg = link.recv(min(0.01, deadline - now))
         if msg is not None:
             core.handle(msg)
 
 
 def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: bool,
             lockstep_timeout_s: float = 10.0, startup_timeout_s: float = 30.0,
-            progress=None, on_frame=None, stop=lambda: False) -> None:
-    wait_for_controller(core, bus, startup_timeout_s, on_frame)
+            progress=None, on_frame=None, stop=lambda: False, tx_queue_full_s: float = 0.1) -> None:
+    link = RigLink(bus, core, on_frame, tx_queue_full_s)
+    wait_for_controller(link, startup_timeout_s)
     status_every = max(1, int(round(0.01 / core.T)))
     T = core.T
     next_deadline = time.monotonic() + T
@@ -66,13 +91,13 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
         if stop():
             break
         for frame in core.sensor_frames():
-            _send(bus, frame, on_frame)
+            link.send(frame)
         if k % status_every == 0:
-            _send(bus, core.status_frame("RUNNING"), on_frame)
+            link.send(core.status_frame("RUNNING"))
         if lockstep:
             limit = time.monotonic() + lockstep_timeout_s
             while True:
-                msg = _recv(bus, limit - time.monotonic())
+                msg = link.recv(limit - time.monotonic())
                 if msg is None:
                     raise RigNodeError(f"lock-step: no command for period {k} within "
                                        f"{lockstep_timeout_s:g} s (controller gone?)")
@@ -83,7 +108,7 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
                 remaining = next_deadline - time.monotonic()
                 if remaining <= 0:
                     break
-                msg = _recv(bus, remaining)
+                msg = link.recv(remaining)
                 if msg is not None:
                     core.handle(msg)
             next_deadline += T
@@ -91,4 +116,4 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
         if progress is not None and k % 1000 == 0:
             progress(k, n_periods)
     for _ in range(3):
-        _send(bus, core.status_frame("DONE"), on_frame)
+        link.send(core.status_frame("DONE"))

@@ -51,11 +51,13 @@ class TendonRigCore:
         self._cmd_counter: int | None = None
         self.counts = {"ok": 0, "crc": 0, "dlc": 0, "unknown_id": 0, "stale_command": 0}
         self.controller_state: int | None = None
+        self.transport: dict = {"tx_enobufs": 0, "error_frames": {}}   # filled by the bus node
         self.enable_seen = False
         self.rec_t: list[float] = []
         self.rec_x: list[np.ndarray] = []
         self.rec_tension: list[np.ndarray] = []
         self.rec_tau: list[np.ndarray] = []
+        self.rec_enabled: list[np.ndarray] = []
 
     # ------------------------------------------------------------------ frames out
     def sensor_frames(self):
@@ -146,6 +148,7 @@ class TendonRigCore:
         self.rec_x.append(self.plant.x.copy())
         self.rec_tension.append(self.plant.tension(self.plant.x))
         self.rec_tau.append(tau)
+        self.rec_enabled.append(self.enabled & (not self.watchdog_tripped))
         self.plant.step(tau, self.T)
         if self.delay == 1:
             self.applied = self.latest.copy()
@@ -156,11 +159,14 @@ class TendonRigCore:
         return {"periods": self.k, "frames": dict(self.counts),
                 "missed_command_periods": int(self.missed_command_periods),
                 "watchdog_trips": int(self.watchdog_trips),
-                "amp_clamp_counts": self.clamp_counts.tolist()}
+                "amp_clamp_counts": self.clamp_counts.tolist(),
+                "transport": {"tx_enobufs": int(self.transport.get("tx_enobufs", 0)),
+                              "error_frames": dict(self.transport.get("error_frames", {}))}}
 
     def truth(self) -> dict[str, np.ndarray]:
         x = np.array(self.rec_x) if self.rec_x else np.zeros((0, 2 * (self.p.n + self.p.m)))
         n, m = self.p.n, self.p.m
         return {"t": np.array(self.rec_t), "q": x[:, :n], "qd": x[:, n:2 * n],
                 "theta": x[:, 2 * n:2 * n + m], "theta_d": x[:, 2 * n + m:],
-                "tension": np.array(self.rec_tension), "tau_applied": np.array(self.rec_tau)}
+                "tension": np.array(self.rec_tension), "tau_applied": np.array(self.rec_tau),
+                "amp_enabled": np.array(self.rec_enabled, dtype=bool).reshape(-1, m)}

@@ -1,0 +1,424 @@
+"""The two nodes on a real SocketCAN socket (vcan0), with can-utils as independent peers.
+
+These tests need a kernel with CAN (vcan0 up) and can-utils. On a machine whose kernel has
+none, `.ci/run` runs them inside a throw-away qemu guest (../shared/tools/run-in-vcan-vm.sh)
+with `PSFB_REQUIRE_SOCKETCAN=1`, which turns the skip below into a failure. Python in that
+guest is ~14x slower than on the host (software emulation): the tests assert behaviour,
+never timing, and keep runs short (a few hundred periods).
+
+Every test ends with vcan0 up and without a qdisc of ours on it.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import cantools
+import numpy as np
+import pytest
+
+from drivers.frames import FrameSet
+from drivers.tendon_rig import DBC_NAME, TendonRigCodec
+from hil.config import load_experiment
+from hil.offline import run_offline
+
+from conftest import CONFIG, ROOT
+
+pytestmark = pytest.mark.socketcan
+
+IFACE = "vcan0"
+BUS = ["--bus", f"socketcan:{IFACE}"]
+DBC = ROOT / "dbc" / "tendon_rig.dbc"
+RESULT_KEYS = ("t", "q", "q_d", "e", "theta", "tension", "tau", "tau_requested")
+
+
+@pytest.fixture
+def vcan():
+    """vcan0 up and can-utils present, else skip (or fail under PSFB_REQUIRE_SOCKETCAN=1)."""
+    missing = None
+    if not Path(f"/sys/class/net/{IFACE}").exists():
+        missing = (f"no {IFACE} on this machine (kernel without CAN?): run `bash .ci/run`, which "
+                   f"uses the qemu guest, or `ip link add dev {IFACE} type vcan && ip link set {IFACE} up`")
+    else:
+        for tool in ("candump", "cansend", "canplayer", "ip", "tc"):
+            if shutil.which(tool) is None:
+                missing = f"{tool} not found (apt-get install can-utils iproute2)"
+                break
+    if missing:
+        if os.environ.get("PSFB_REQUIRE_SOCKETCAN") == "1":
+            pytest.fail(missing)
+        pytest.skip(missing)
+    subprocess.run(["ip", "link", "set", IFACE, "up"], check=True)
+    yield IFACE
+    subprocess.run(["tc", "qdisc", "del", "dev", IFACE, "root"], capture_output=True)
+    subprocess.run(["ip", "link", "set", IFACE, "up"], check=True)
+
+
+def hil_cmd(*args) -> list[str]:
+    return [sys.executable, "-m", "hil", *args]
+
+
+def run_hil(*args, timeout=600) -> subprocess.CompletedProcess:
+    return subprocess.run(hil_cmd(*args), cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+class Candump:
+    """`candump -L vcan0` (kernel timestamps) writing to a file, as an independent peer."""
+
+    def __init__(self, path: Path, filters: str = ""):
+        self.path = path
+        self.f = open(path, "w")
+        self.proc = subprocess.Popen(["candump", "-L", IFACE + filters], stdout=self.f,
+                                     stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+        time.sleep(0.5)                      # socket bound before the nodes start
+        assert self.proc.poll() is None, self.proc.stderr.read()
+
+    def stop(self) -> list[tuple[float, int, bytes]]:
+        time.sleep(0.3)
+        self.proc.send_signal(signal.SIGINT)
+        self.proc.wait(timeout=30)
+        self.f.close()
+        return parse_candump(self.path.read_text())
+
+
+def parse_candump(text: str) -> list[tuple[float, int, bytes]]:
+    """`(1797408016.069933) vcan0 100#0011223344556677 [T|R]` -> (t, id, data); candump -L
+    writes three fields, python-can's log writer a fourth (direction)."""
+    out = []
+    for line in text.splitlines():
+        ts, _iface, frame = line.split()[:3]
+        fid, data = frame.split("#")
+        out.append((float(ts.strip("()")), int(fid, 16), bytes.fromhex(data)))
+    return out
+
+
+def wait_for_frames(frame_id: int, count: int, timeout_s: float = 300.0) -> None:
+    """Block until `count` frames with `frame_id` went over vcan0 (a python-can peer)."""
+    import can
+    with can.Bus(interface="socketcan", channel=IFACE,
+                 can_filters=[{"can_id": frame_id, "can_mask": 0x7FF}]) as bus:
+        deadline = time.monotonic() + timeout_s
+        seen = 0
+        while seen < count:
+            assert time.monotonic() < deadline, f"only {seen} frames 0x{frame_id:X} within {timeout_s} s"
+            if bus.recv(timeout=1.0) is not None:
+                seen += 1
+
+
+def codec_and_frames():
+    exp = load_experiment(CONFIG)
+    hw = exp.hardware
+    codec = TendonRigCodec(exp.model.n, exp.model.m, hw.encoder, hw.cells, hw.amplifier)
+    return exp, codec, FrameSet(DBC_NAME)
+
+
+def cansend_string(msg) -> str:
+    return f"{msg.arbitration_id:03X}#{bytes(msg.data).hex().upper()}"
+
+
+def offline_results(law: str, duration: float):
+    exp = load_experiment(CONFIG).with_overrides(controller=law, duration=duration)
+    _rig, ctrl = run_offline(exp)
+    return ctrl.results()
+
+
+def assert_equal_results(bus_npz: Path, off: dict):
+    bus = np.load(bus_npz)
+    assert len(bus["t"]) == len(off["t"]) > 0
+    for key in RESULT_KEYS:
+        assert np.array_equal(bus[key], off[key]), key
+
+
+# --------------------------------------------------------------------------- tests
+def test_lockstep_on_vcan0_equals_offline_and_candump_sees_every_frame(vcan, tmp_path):
+    """Rig and controller as two processes on vcan0: results equal the offline run bit for
+    bit; candump, an independent peer, captured exactly the frames the controller logged
+    (per id), every one decodes with the DBC and passes its E2E check."""
+    dump = Candump(tmp_path / "candump.log")
+    out = tmp_path / "run"
+    r = run_hil("run", "--config", str(CONFIG), "--controller", "psfb", "--duration", "0.2",
+                "--out", str(out), *BUS)
+    frames = dump.stop()
+    assert r.returncode == 0, r.stderr
+    assert_equal_results(out / "results.npz", offline_results("psfb", 0.2))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["bus"] == "socketcan:vcan0"
+    assert summary["lost_periods"] == 0 and summary["deadline_misses"] == 0
+    assert summary["transport"] == {"tx_enobufs": 0, "error_frames": {}}
+
+    db = cantools.database.load_file(str(DBC))
+    rf = FrameSet(DBC_NAME)
+    for _t, fid, data in frames:
+        db.decode_message(fid, data)                         # raises on an unknown id / bad length
+        assert rf.decode(fid, data).status == "ok"
+    stamps = [t for t, _, _ in frames]
+    assert stamps == sorted(stamps)                          # kernel timestamps, in order
+    node_log = parse_candump((out / "frames.log").read_text())
+    got, logged = Counter(f for _, f, _ in frames), Counter(f for _, f, _ in node_log)
+    # the rig's last DONE frames may arrive after the controller stopped reading
+    status_id = rf["RIG_Status"].frame_id
+    assert {k: v for k, v in got.items() if k != status_id} == \
+           {k: v for k, v in logged.items() if k != status_id}
+    assert 0 <= got[status_id] - logged[status_id] <= 3
+    assert got[rf["RIG_EncoderA"].frame_id] == 200 and got[rf["CTRL_AmpCommandA"].frame_id] == 200
+
+
+def test_canplayer_replay_of_the_rig_drives_the_controller(vcan, tmp_path):
+    """A candump log of the rig's frames, replayed by canplayer with no rig running, drives
+    the controller through the same periods: it computes the same commands as in the
+    recorded run (the law is a function of the frames it is fed)."""
+    dump = Candump(tmp_path / "recorded.log")
+    first = tmp_path / "first"
+    r = run_hil("run", "--config", str(CONFIG), "--controller", "pid", "--duration", "0.15",
+                "--out", str(first), *BUS)
+    dump.stop()
+    frames_text = (tmp_path / "recorded.log").read_text()
+    assert r.returncode == 0, r.stderr
+    rig_ids = FrameSet(DBC_NAME).ids_sent_by("RIG")
+    rig_lines = [ln for ln in frames_text.splitlines() if int(ln.split()[2].split("#")[0], 16) in rig_ids]
+    (tmp_path / "rig_only.log").write_text("\n".join(rig_lines) + "\n")
+
+    second = tmp_path / "replayed"
+    ctrl = subprocess.Popen(hil_cmd("control", "--config", str(CONFIG), "--controller", "pid",
+                                    "--duration", "0.15", "--out", str(second), *BUS),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            stdin=subprocess.DEVNULL)
+    try:
+        wait_for_frames(FrameSet(DBC_NAME)["CTRL_Status"].frame_id, 1)   # controller's socket is up
+        play = subprocess.run(["canplayer", "-I", str(tmp_path / "rig_only.log")],
+                              capture_output=True, text=True, timeout=600)
+        assert play.returncode == 0, play.stderr
+        _, err = ctrl.communicate(timeout=600)
+    finally:
+        if ctrl.poll() is None:
+            ctrl.kill()
+    assert ctrl.returncode == 0, err
+    a, b = np.load(first / "results.npz"), np.load(second / "results.npz")
+    assert len(b["t"]) == len(a["t"]) == 150
+    for key in RESULT_KEYS:
+        assert np.array_equal(a[key], b[key]), key
+    assert json.loads((second / "summary.json").read_text())["ended"] == "done"
+
+
+def test_cansend_malformed_and_bad_crc_sensor_frames_are_dropped_and_counted(vcan, tmp_path):
+    """A sensor frame of the wrong length and one with a wrong E2E CRC, injected by cansend
+    mid-run, are counted by the controller and change nothing: the run still equals offline."""
+    exp, codec, rf = codec_and_frames()
+    enc_a = rf["RIG_EncoderA"]
+    good = codec.encode_sensors(3, [0] * exp.model.n, [0] * exp.model.m, [0] * exp.model.m)[0]
+    bad_crc = bytearray(good.data)
+    bad_crc[0] ^= 0xFF
+    out = tmp_path / "run"
+    run = subprocess.Popen(hil_cmd("run", "--config", str(CONFIG), "--controller", "pid",
+                                   "--duration", "0.4", "--out", str(out), *BUS),
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           stdin=subprocess.DEVNULL)
+    try:
+        wait_for_frames(enc_a.frame_id, 50)
+        subprocess.run(["cansend", IFACE, f"{enc_a.frame_id:03X}#DEADBEEF"], check=True)
+        subprocess.run(["cansend", IFACE, f"{enc_a.frame_id:03X}#{bytes(bad_crc).hex()}"], check=True)
+        _, err = run.communicate(timeout=600)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sensor_frames"].get("dlc") == 1 and summary["sensor_frames"].get("crc") == 1
+    assert_equal_results(out / "results.npz", offline_results("pid", 0.4))
+
+
+def test_cansend_amplifier_disable_zeroes_torque_until_the_controller_reenables(vcan, tmp_path):
+    """A valid CTRL_AmpEnable with every Enable_i = 0 (CRC computed with the DBC's E2E
+    profile) sent by cansend: the rig disables its amplifiers at once (zero torque), the
+    controller's next periodic enable (every 0.1 s) turns them back on. A copy with a
+    wrong CRC is rejected and changes nothing."""
+    exp, codec, rf = codec_and_frames()
+    m = exp.model.m
+    vals = {f"Enable_{i + 1}": 0 for i in range(m)} | {"ClearFault": 0}
+    disable = codec.message("CTRL_AmpEnable", vals, 0)
+    bad = bytearray(disable.data)
+    bad[0] ^= 0x55
+    out = tmp_path / "run"
+    run = subprocess.Popen(hil_cmd("run", "--config", str(CONFIG), "--controller", "pid",
+                                   "--duration", "0.5", "--out", str(out), *BUS),
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           stdin=subprocess.DEVNULL)
+    try:
+        wait_for_frames(rf["RIG_EncoderA"].frame_id, 120)
+        subprocess.run(["cansend", IFACE, f"{disable.arbitration_id:03X}#{bytes(bad).hex()}"], check=True)
+        subprocess.run(["cansend", IFACE, cansend_string(disable)], check=True)
+        _, err = run.communicate(timeout=600)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0, err
+    rig = json.loads((out / "rig.json").read_text())
+    assert rig["frames"]["crc"] == 1
+    truth = np.load(out / "rig_truth.npz")
+    on = truth["amp_enabled"]
+    assert on.shape == (500, m) and on[:110].all()           # enabled before the injection
+    off = np.flatnonzero(~on.all(axis=1))
+    assert len(off) > 0, "the injected disable had no effect"
+    assert np.all(np.diff(off) == 1), "one contiguous disabled window"
+    assert (~on[off]).all()                                  # every amplifier off in it
+    assert np.all(truth["tau_applied"][off] == 0.0)
+    assert len(off) <= 100 and off[-1] + 1 < 500 and on[off[-1] + 1:].all()
+    # the controller re-enables after answering period 100 j; the rig applies that period's
+    # command before it reads the enable frame, so the window ends at a multiple of 100
+    assert off[-1] % 100 == 0
+
+
+def test_error_frames_are_counted_and_bus_off_stops_both_nodes(vcan, tmp_path):
+    """Error frames (CAN_ERR_FLAG) from cansend: an error-passive report is counted by class
+    and printed once by both nodes, and the run goes on unchanged; a bus-off report ends both
+    nodes with one line, exit 3 and their files written."""
+    rf = FrameSet(DBC_NAME)
+    out = tmp_path / "run"
+    run = subprocess.Popen(hil_cmd("run", "--config", str(CONFIG), "--controller", "pid",
+                                   "--duration", "30", "--out", str(out), *BUS),
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           stdin=subprocess.DEVNULL)
+    try:
+        wait_for_frames(rf["RIG_EncoderA"].frame_id, 50)
+        # class 0x004 "controller", data[1] = 0x20 tx-passive
+        subprocess.run(["cansend", IFACE, "20000004#0020000000000000"], check=True)
+        wait_for_frames(rf["RIG_EncoderA"].frame_id, 50)
+        subprocess.run(["cansend", IFACE, "20000040#0000000000000000"], check=True)   # bus-off
+        _, err = run.communicate(timeout=600)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 3, err
+    assert "Traceback" not in err
+    assert err.count("CAN error frame: controller:tx-passive") == 2      # once per node
+    assert "bus off" in err
+    summary = json.loads((out / "summary.json").read_text())
+    rig = json.loads((out / "rig.json").read_text())
+    for s in (summary, rig):
+        assert s["transport"]["error_frames"] == {"controller:tx-passive": 1, "bus-off": 1}
+        assert "bus off" in s["ended"]
+    res = np.load(out / "results.npz")
+    assert len(res["t"]) >= 100
+    # the periods before the error frames are the offline run's
+    off = offline_results("pid", 0.1)
+    assert np.array_equal(res["q"][:100], off["q"][:100])
+
+
+def test_enobufs_transient_is_retried_and_persistent_stops_the_node(vcan, tmp_path):
+    """A transmit queue that drains slower than the nodes send (tbf qdisc on vcan0, which
+    has no queue of its own: a stand-in for a slow can0 with a short txqueuelen). Transient
+    ENOBUFS: frames are retried, none lost, the run equals offline and the retries are
+    counted. A queue that never drains: the controller stops within its tx_queue_full_s
+    budget with one line and exit 3, its summary written."""
+    # 250 frames/s (16-byte CAN skbs) with a 2-frame burst and a 2-frame queue: every
+    # period's 5-6 frames meet a full queue, each wait is ~4 ms, well inside the 0.1 s budget
+    subprocess.run(["tc", "qdisc", "replace", "dev", IFACE, "root", "tbf", "rate", "32kbit",
+                    "burst", "32", "limit", "32"], check=True)
+    out = tmp_path / "slow"
+    r = run_hil("run", "--config", str(CONFIG), "--controller", "pid", "--duration", "0.1",
+                "--out", str(out), *BUS)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    rig = json.loads((out / "rig.json").read_text())
+    assert summary["transport"]["tx_enobufs"] + rig["transport"]["tx_enobufs"] > 0
+    assert summary["lost_periods"] == 0
+    assert_equal_results(out / "results.npz", offline_results("pid", 0.1))
+
+    # 8 bit/s: one frame every 16 s, i.e. never within the 0.1 s budget
+    subprocess.run(["tc", "qdisc", "replace", "dev", IFACE, "root", "tbf", "rate", "8bit",
+                    "burst", "16", "limit", "16"], check=True)
+    out = tmp_path / "stuck"
+    r = run_hil("control", "--config", str(CONFIG), "--out", str(out), *BUS, timeout=300)
+    assert r.returncode == 3, r.stderr
+    assert "Traceback" not in r.stderr
+    line = [ln for ln in r.stderr.splitlines() if ln.startswith("hil: error:")]
+    assert len(line) == 1 and "transmit queue full (ENOBUFS) for 0.1 s" in line[0]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["ended"].startswith("error: bus send failed: transmit queue full")
+    assert s["transport"]["tx_enobufs"] > 1
+
+
+def test_interface_going_down_mid_run_ends_both_nodes_cleanly(vcan, tmp_path):
+    """`ip link set vcan0 down` during a lock-step run: both nodes stop with one line
+    ('Network is down'), exit 3, and keep what they had: results, frame log, rig truth."""
+    rf = FrameSet(DBC_NAME)
+    out = tmp_path / "run"
+    run = subprocess.Popen(hil_cmd("run", "--config", str(CONFIG), "--controller", "pid",
+                                   "--duration", "30", "--out", str(out), *BUS),
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           stdin=subprocess.DEVNULL)
+    try:
+        wait_for_frames(rf["RIG_EncoderA"].frame_id, 100)
+        subprocess.run(["ip", "link", "set", IFACE, "down"], check=True)
+        _, err = run.communicate(timeout=600)
+    finally:
+        if run.poll() is None:
+            run.kill()
+        subprocess.run(["ip", "link", "set", IFACE, "up"], check=True)
+    assert run.returncode == 3, err
+    assert "Traceback" not in err
+    assert "Network is down" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert "Network is down" in summary["ended"]
+    rig = json.loads((out / "rig.json").read_text())
+    assert "Network is down" in rig["ended"]
+    res = np.load(out / "results.npz")
+    assert len(res["t"]) >= 100
+    assert len((out / "frames.log").read_text().splitlines()) == summary["frames_logged"]
+    assert len(np.load(out / "rig_truth.npz")["t"]) >= 100
+
+
+def test_dry_run_decodes_live_frames_and_never_commands_current(vcan, tmp_path):
+    """`hil control --dry-run` against the virtual rig (real-time pacing): the sensor frames
+    are decoded and the law runs (its commands go to would_command.log), but no command frame
+    reaches the bus, every CTRL_AmpEnable it sends says disabled, and the rig never applies
+    current."""
+    rf = FrameSet(DBC_NAME)
+    dump = Candump(tmp_path / "candump.log")
+    rig_out, ctrl_out = tmp_path / "rig", tmp_path / "ctrl"
+    common = ["--config", str(CONFIG), "--controller", "psfb", "--duration", "0.3",
+              "--pacing", "realtime", *BUS]
+    ctrl = subprocess.Popen(hil_cmd("control", *common, "--dry-run", "--out", str(ctrl_out)), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    rig = subprocess.Popen(hil_cmd("rig", *common, "--out", str(rig_out)), cwd=ROOT,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    try:
+        _, rig_err = rig.communicate(timeout=600)
+        _, ctrl_err = ctrl.communicate(timeout=600)
+    finally:
+        for p in (rig, ctrl):
+            if p.poll() is None:
+                p.kill()
+    frames = dump.stop()
+    assert rig.returncode == 0, rig_err
+    assert ctrl.returncode == 0, ctrl_err
+    assert "DRY RUN" in ctrl_err
+    ids = Counter(f for _, f, _ in frames)
+    for name in ("CTRL_AmpCommandA", "CTRL_AmpCommandB"):
+        assert ids[rf[name].frame_id] == 0, f"{name} on the bus in a dry run"
+    enables = [rf.decode(f, d) for _, f, d in frames if f == rf["CTRL_AmpEnable"].frame_id]
+    assert enables and all(not any(v for k, v in e.values.items() if k.startswith("Enable_")) for e in enables)
+    states = {rf.decode(f, d).values["State"] for _, f, d in frames if f == rf["CTRL_Status"].frame_id}
+    assert states == {5}                                     # DRYRUN only
+    truth = np.load(rig_out / "rig_truth.npz")
+    assert len(truth["t"]) == 300
+    assert not truth["amp_enabled"].any() and np.all(truth["tau_applied"] == 0.0)
+    res = np.load(ctrl_out / "results.npz")
+    summary = json.loads((ctrl_out / "summary.json").read_text())
+    assert summary["dry_run"] and summary["mode"] == "dry-run"
+    assert len(res["t"]) > 0 and np.abs(res["tau"]).max() > 0      # the law did run
+    would = parse_candump((ctrl_out / "would_command.log").read_text())
+    per_period = len(codec_and_frames()[1].layout.command_messages)
+    assert len(would) == summary["would_command_frames"] == per_period * len(res["t"])
+    assert {f for _, f, _ in would} <= {rf["CTRL_AmpCommandA"].frame_id, rf["CTRL_AmpCommandB"].frame_id}
+    # decoded live: the controller's link angles are the rig's, to one encoder count
+    k = np.round(res["t"] / 0.001).astype(int)
+    assert np.max(np.abs(res["q"] - truth["q"][k])) <= 2 * np.pi / 20000 + 1e-12
