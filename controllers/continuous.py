@@ -18,7 +18,6 @@ by one stated rule (ContinuousLaw.advance):
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 from controllers.base import Controller
 from models.signals import TendonCommand, TendonMeasurement
@@ -45,6 +44,7 @@ class StateLayout:
 
 def zoh_discretise(a: np.ndarray, b: np.ndarray, period_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation of x' = A x + B v (augmented exponential)."""
+    from scipy.linalg import expm        # imported here: a node running PID never needs scipy
     nx, nv = b.shape
     big = np.zeros((nx + nv, nx + nv))
     big[:nx, :nx] = a

@@ -73,7 +73,8 @@ def cmd_sim(args) -> int:
                     "period_s": exp.run.period_s, "wall_s": wall, "rig": rig.summary(),
                     "deadline_misses": 0})
     write_results(out, res, summary, rig.truth())
-    plot_results(out, res, f"{exp.name} / {exp.law} (offline)")
+    if not args.no_plot:
+        plot_results(out, res, f"{exp.name} / {exp.law} (offline)")
     _print_summary(summary, out)
     return 0
 
@@ -95,8 +96,9 @@ def _sim_continuous(exp, out: Path, args) -> int:
     summary["gain_report"] = report
     write_results(out, res, summary)
     title = f"{exp.name} / {exp.law} (continuous)"
-    plot_results(out, res, title)
-    plot_estimates(out, res, title, exp.model.link_model.param_names)
+    if not args.no_plot:
+        plot_results(out, res, title)
+        plot_estimates(out, res, title, exp.model.link_model.param_names)
     write_table(out, summary, exp.model.link_model.param_names)
     rms = ", ".join(f"{x:.4f}" for x in summary["rms_error_deg"])
     mx = ", ".join(f"{x:.3f}" for x in summary["max_error_deg"])
@@ -228,7 +230,7 @@ def cmd_control(args) -> int:
                             "deadline_misses": None})
             res = core.results()
             write_results(out, res, summary)
-            if len(res["t"]):
+            if len(res["t"]) and not args.no_plot:
                 title = f"{exp.name} / {exp.law} ({'DRY RUN, not applied' if dry else 'bus'}, {exp.run.pacing})"
                 plot_results(out, res, title)
     return 0
@@ -236,7 +238,8 @@ def cmd_control(args) -> int:
 
 # ----------------------------------------------------------------------------- run
 def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=None, pacing=None,
-                      bus_cfg: dict | None = None, progress: bool = True, quiet: bool = False) -> dict:
+                      bus_cfg: dict | None = None, progress: bool = True, quiet: bool = False,
+                      plots: bool = True) -> dict:
     """Spawn rig and controller as two processes on one bus; supervise; return the summary."""
     from hil.results import load_summary
 
@@ -253,6 +256,8 @@ def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=Non
     procs = {}
     try:
         ctrl_cmd = [sys.executable, "-m", "hil", "control", *common, "--out", str(out)]
+        if not plots:
+            ctrl_cmd.append("--no-plot")
         rig_cmd = [sys.executable, "-m", "hil", "rig", *common, "--out", str(out)]
         if progress:
             rig_cmd.append("--progress")
@@ -299,8 +304,10 @@ def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=Non
 
 
 def supervisor_cmd(config: str, out: Path, law: str | None, duration: float | None,
-                   pacing: str | None, bus_cfg: dict | None) -> list[str]:
+                   pacing: str | None, bus_cfg: dict | None, plots: bool = True) -> list[str]:
     cmd = [sys.executable, "-m", "hil", "run", "--config", str(config), "--out", str(out)]
+    if not plots:
+        cmd.append("--no-plot")
     for flag, val in (("--controller", law), ("--duration", duration), ("--pacing", pacing)):
         if val is not None:
             cmd += [flag, str(val)]
@@ -329,10 +336,10 @@ def cmd_run(args) -> int:
         if netns:
             # re-run this supervisor inside a private namespace: both nodes share its loopback
             cmd = in_private_netns(supervisor_cmd(args.config, out, args.controller, args.duration,
-                                                  args.pacing, bus_cfg))
+                                                  args.pacing, bus_cfg, plots=not args.no_plot))
             return subprocess.call(cmd, stdin=subprocess.DEVNULL)
     s = run_two_processes(args.config, out, controller=args.controller, duration=args.duration,
-                          pacing=args.pacing, bus_cfg=bus_cfg, progress=True)
+                          pacing=args.pacing, bus_cfg=bus_cfg, progress=True, plots=not args.no_plot)
     _print_summary(s, out)
     print(f"bus {s['bus']}; frame log: {s.get('frame_log')}  ({s.get('frames_logged')} frames)")
     return 0
@@ -457,6 +464,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--bus", help="python-can INTERFACE[:CHANNEL], e.g. socketcan:vcan0 or "
                                      "socketcan:can0 (overrides the config's bus:)")
         p.add_argument("--bus-json", help=argparse.SUPPRESS)
+        p.add_argument("--no-plot", action="store_true",
+                       help="write results.npz and summary.json but no PNG plots (headless, slow machines)")
 
     p = sub.add_parser("sim", help="offline run: same rig and controller objects, no bus")
     common(p, out_required=True)

@@ -70,6 +70,41 @@ def run_hil(*args, timeout=600) -> subprocess.CompletedProcess:
                           timeout=timeout, stdin=subprocess.DEVNULL)
 
 
+class Nodes:
+    """`hil control` and `hil rig` as two processes on vcan0 (what `hil run` spawns, without
+    its supervisor: one Python start-up less, which costs ~30 s in the emulated guest).
+    Both write into `out`; stderr goes to files so that neither can block on a full pipe."""
+
+    def __init__(self, out: Path, law: str, duration: float, *, ctrl_extra=(), rig_extra=(),
+                 config: Path = CONFIG):
+        out.mkdir(parents=True, exist_ok=True)
+        self.out = out
+        common = ["--config", str(config), "--controller", law, "--duration", str(duration),
+                  *BUS, "--no-plot"]
+        self.err_paths = {"control": out / "control.stderr", "rig": out / "rig.stderr"}
+        self.procs = {}
+        for name, extra in (("control", ctrl_extra), ("rig", rig_extra)):
+            self.procs[name] = subprocess.Popen(
+                hil_cmd(name, *common, "--out", str(out), *extra), cwd=ROOT, stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL, stderr=open(self.err_paths[name], "w"))
+
+    def wait(self, timeout_s: float = 900.0) -> dict:
+        """{'control': (returncode, stderr), 'rig': (...)}; kills what is left at the timeout."""
+        deadline = time.monotonic() + timeout_s
+        try:
+            for p in self.procs.values():
+                p.wait(timeout=max(1.0, deadline - time.monotonic()))
+        finally:
+            for p in self.procs.values():
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+        return {n: (p.returncode, self.err_paths[n].read_text()) for n, p in self.procs.items()}
+
+    def json(self, name: str) -> dict:
+        return json.loads((self.out / name).read_text())
+
+
 class Candump:
     """`candump -L vcan0` (kernel timestamps) writing to a file, as an independent peer."""
 
@@ -144,31 +179,43 @@ def test_lockstep_on_vcan0_equals_offline_and_candump_sees_every_frame(vcan, tmp
     (per id), every one decodes with the DBC and passes its E2E check."""
     dump = Candump(tmp_path / "candump.log")
     out = tmp_path / "run"
-    r = run_hil("run", "--config", str(CONFIG), "--controller", "psfb", "--duration", "0.2",
-                "--out", str(out), *BUS)
+    nodes = Nodes(out, "psfb", 0.2)
+    ended = nodes.wait()
     frames = dump.stop()
-    assert r.returncode == 0, r.stderr
+    for name, (rc, err) in ended.items():
+        assert rc == 0, f"{name}: {err}"
     assert_equal_results(out / "results.npz", offline_results("psfb", 0.2))
-    summary = json.loads((out / "summary.json").read_text())
+    summary, rig = nodes.json("summary.json"), nodes.json("rig.json")
     assert summary["bus"] == "socketcan:vcan0"
-    assert summary["lost_periods"] == 0 and summary["deadline_misses"] == 0
-    assert summary["transport"] == {"tx_enobufs": 0, "error_frames": {}}
+    assert summary["lost_periods"] == 0 and rig["missed_command_periods"] == 0
+    for s in (summary, rig):
+        assert s["transport"] == {"tx_enobufs": 0, "error_frames": {}}
 
     db = cantools.database.load_file(str(DBC))
     rf = FrameSet(DBC_NAME)
     for _t, fid, data in frames:
         db.decode_message(fid, data)                         # raises on an unknown id / bad length
         assert rf.decode(fid, data).status == "ok"
-    stamps = [t for t, _, _ in frames]
-    assert stamps == sorted(stamps)                          # kernel timestamps, in order
+    # each node's frames arrive in the order sent, none missing: the alive counters of the
+    # sensor and command frames step by one (mod 16). (The kernel receive timestamps of two
+    # senders may be out of order by some us on a 2-CPU guest: not asserted.)
+    for name in ("RIG_EncoderA", "CTRL_AmpCommandA"):
+        fid = rf[name].frame_id
+        counters = [rf.decode(f, d).counter for _, f, d in frames if f == fid]
+        assert len(counters) == 200 and all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:])), name
     node_log = parse_candump((out / "frames.log").read_text())
     got, logged = Counter(f for _, f, _ in frames), Counter(f for _, f, _ in node_log)
-    # the rig's last DONE frames may arrive after the controller stopped reading
+    # RIG_Status: the rig announces WAITING before the controller's socket may be open, and
+    # its last DONE frames arrive after the controller stopped reading; RUNNING ones all count
     status_id = rf["RIG_Status"].frame_id
     assert {k: v for k, v in got.items() if k != status_id} == \
            {k: v for k, v in logged.items() if k != status_id}
-    assert 0 <= got[status_id] - logged[status_id] <= 3
-    assert got[rf["RIG_EncoderA"].frame_id] == 200 and got[rf["CTRL_AmpCommandA"].frame_id] == 200
+
+    def states(fr):
+        return Counter(rf.decode(f, d).values["State"] for _, f, d in fr if f == status_id)
+    s_got, s_log = states(frames), states(node_log)
+    assert s_got[2] == s_log[2] == 20                       # RUNNING every 10 ms of the run
+    assert s_log[1] <= s_got[1] and 0 <= s_got[3] - s_log[3] <= 2      # WAITING, DONE
 
 
 def test_canplayer_replay_of_the_rig_drives_the_controller(vcan, tmp_path):
@@ -177,18 +224,18 @@ def test_canplayer_replay_of_the_rig_drives_the_controller(vcan, tmp_path):
     recorded run (the law is a function of the frames it is fed)."""
     dump = Candump(tmp_path / "recorded.log")
     first = tmp_path / "first"
-    r = run_hil("run", "--config", str(CONFIG), "--controller", "pid", "--duration", "0.15",
-                "--out", str(first), *BUS)
+    ended = Nodes(first, "pid", 0.15).wait()
     dump.stop()
     frames_text = (tmp_path / "recorded.log").read_text()
-    assert r.returncode == 0, r.stderr
+    for name, (rc, err) in ended.items():
+        assert rc == 0, f"{name}: {err}"
     rig_ids = FrameSet(DBC_NAME).ids_sent_by("RIG")
     rig_lines = [ln for ln in frames_text.splitlines() if int(ln.split()[2].split("#")[0], 16) in rig_ids]
     (tmp_path / "rig_only.log").write_text("\n".join(rig_lines) + "\n")
 
     second = tmp_path / "replayed"
     ctrl = subprocess.Popen(hil_cmd("control", "--config", str(CONFIG), "--controller", "pid",
-                                    "--duration", "0.15", "--out", str(second), *BUS),
+                                    "--duration", "0.15", "--out", str(second), *BUS, "--no-plot"),
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             stdin=subprocess.DEVNULL)
     try:
@@ -217,22 +264,18 @@ def test_cansend_malformed_and_bad_crc_sensor_frames_are_dropped_and_counted(vca
     bad_crc = bytearray(good.data)
     bad_crc[0] ^= 0xFF
     out = tmp_path / "run"
-    run = subprocess.Popen(hil_cmd("run", "--config", str(CONFIG), "--controller", "pid",
-                                   "--duration", "0.4", "--out", str(out), *BUS),
-                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           stdin=subprocess.DEVNULL)
+    nodes = Nodes(out, "pid", 0.25)
     try:
         wait_for_frames(enc_a.frame_id, 50)
         subprocess.run(["cansend", IFACE, f"{enc_a.frame_id:03X}#DEADBEEF"], check=True)
         subprocess.run(["cansend", IFACE, f"{enc_a.frame_id:03X}#{bytes(bad_crc).hex()}"], check=True)
-        _, err = run.communicate(timeout=600)
     finally:
-        if run.poll() is None:
-            run.kill()
-    assert run.returncode == 0, err
-    summary = json.loads((out / "summary.json").read_text())
+        ended = nodes.wait()
+    for name, (rc, err) in ended.items():
+        assert rc == 0, f"{name}: {err}"
+    summary = nodes.json("summary.json")
     assert summary["sensor_frames"].get("dlc") == 1 and summary["sensor_frames"].get("crc") == 1
-    assert_equal_results(out / "results.npz", offline_results("pid", 0.4))
+    assert_equal_results(out / "results.npz", offline_results("pid", 0.25))
 
 
 def test_cansend_amplifier_disable_zeroes_torque_until_the_controller_reenables(vcan, tmp_path):
@@ -247,30 +290,26 @@ def test_cansend_amplifier_disable_zeroes_torque_until_the_controller_reenables(
     bad = bytearray(disable.data)
     bad[0] ^= 0x55
     out = tmp_path / "run"
-    run = subprocess.Popen(hil_cmd("run", "--config", str(CONFIG), "--controller", "pid",
-                                   "--duration", "0.5", "--out", str(out), *BUS),
-                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           stdin=subprocess.DEVNULL)
+    nodes = Nodes(out, "pid", 0.35)
     try:
         wait_for_frames(rf["RIG_EncoderA"].frame_id, 120)
         subprocess.run(["cansend", IFACE, f"{disable.arbitration_id:03X}#{bytes(bad).hex()}"], check=True)
         subprocess.run(["cansend", IFACE, cansend_string(disable)], check=True)
-        _, err = run.communicate(timeout=600)
     finally:
-        if run.poll() is None:
-            run.kill()
-    assert run.returncode == 0, err
-    rig = json.loads((out / "rig.json").read_text())
+        ended = nodes.wait()
+    for name, (rc, err) in ended.items():
+        assert rc == 0, f"{name}: {err}"
+    rig = nodes.json("rig.json")
     assert rig["frames"]["crc"] == 1
     truth = np.load(out / "rig_truth.npz")
     on = truth["amp_enabled"]
-    assert on.shape == (500, m) and on[:110].all()           # enabled before the injection
+    assert on.shape == (350, m) and on[:110].all()           # enabled before the injection
     off = np.flatnonzero(~on.all(axis=1))
     assert len(off) > 0, "the injected disable had no effect"
     assert np.all(np.diff(off) == 1), "one contiguous disabled window"
     assert (~on[off]).all()                                  # every amplifier off in it
     assert np.all(truth["tau_applied"][off] == 0.0)
-    assert len(off) <= 100 and off[-1] + 1 < 500 and on[off[-1] + 1:].all()
+    assert len(off) <= 100 and off[-1] + 1 < 350 and on[off[-1] + 1:].all()
     # the controller re-enables after answering period 100 j; the rig applies that period's
     # command before it reads the enable frame, so the window ends at a multiple of 100
     assert off[-1] % 100 == 0
@@ -282,27 +321,22 @@ def test_error_frames_are_counted_and_bus_off_stops_both_nodes(vcan, tmp_path):
     nodes with one line, exit 3 and their files written."""
     rf = FrameSet(DBC_NAME)
     out = tmp_path / "run"
-    run = subprocess.Popen(hil_cmd("run", "--config", str(CONFIG), "--controller", "pid",
-                                   "--duration", "30", "--out", str(out), *BUS),
-                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           stdin=subprocess.DEVNULL)
+    nodes = Nodes(out, "pid", 30)
     try:
         wait_for_frames(rf["RIG_EncoderA"].frame_id, 50)
         # class 0x004 "controller", data[1] = 0x20 tx-passive
         subprocess.run(["cansend", IFACE, "20000004#0020000000000000"], check=True)
         wait_for_frames(rf["RIG_EncoderA"].frame_id, 50)
         subprocess.run(["cansend", IFACE, "20000040#0000000000000000"], check=True)   # bus-off
-        _, err = run.communicate(timeout=600)
     finally:
-        if run.poll() is None:
-            run.kill()
-    assert run.returncode == 3, err
-    assert "Traceback" not in err
-    assert err.count("CAN error frame: controller:tx-passive") == 2      # once per node
-    assert "bus off" in err
-    summary = json.loads((out / "summary.json").read_text())
-    rig = json.loads((out / "rig.json").read_text())
-    for s in (summary, rig):
+        ended = nodes.wait()
+    for name, (rc, err) in ended.items():
+        assert rc == 3, f"{name}: {err}"
+        assert "Traceback" not in err
+        assert err.count("CAN error frame: controller:tx-passive") == 1, err
+        errors = [ln for ln in err.splitlines() if ln.startswith("hil: error:")]
+        assert len(errors) == 1 and "bus off" in errors[0], err
+    for s in (nodes.json("summary.json"), nodes.json("rig.json")):
         assert s["transport"]["error_frames"] == {"controller:tx-passive": 1, "bus-off": 1}
         assert "bus off" in s["ended"]
     res = np.load(out / "results.npz")
@@ -318,16 +352,17 @@ def test_enobufs_transient_is_retried_and_persistent_stops_the_node(vcan, tmp_pa
     ENOBUFS: frames are retried, none lost, the run equals offline and the retries are
     counted. A queue that never drains: the controller stops within its tx_queue_full_s
     budget with one line and exit 3, its summary written."""
-    # 250 frames/s (16-byte CAN skbs) with a 2-frame burst and a 2-frame queue: every
-    # period's 5-6 frames meet a full queue, each wait is ~4 ms, well inside the 0.1 s budget
-    subprocess.run(["tc", "qdisc", "replace", "dev", IFACE, "root", "tbf", "rate", "32kbit",
-                    "burst", "32", "limit", "32"], check=True)
+    subprocess.run(["modprobe", "sch_tbf"], capture_output=True)   # tc may not autoload it
+    # 125 frames/s (16-byte CAN skbs) with a 1-frame bucket and a 1-frame queue: the rig's
+    # 4-5 sensor frames of a period, sent back to back, meet a full queue (in the emulated
+    # guest too, where a send takes ~1 ms); each wait is ~8 ms, inside the 0.1 s budget
+    subprocess.run(["tc", "qdisc", "replace", "dev", IFACE, "root", "tbf", "rate", "16kbit",
+                    "burst", "16", "limit", "16"], check=True)
     out = tmp_path / "slow"
-    r = run_hil("run", "--config", str(CONFIG), "--controller", "pid", "--duration", "0.1",
-                "--out", str(out), *BUS)
-    assert r.returncode == 0, r.stderr
-    summary = json.loads((out / "summary.json").read_text())
-    rig = json.loads((out / "rig.json").read_text())
+    nodes = Nodes(out, "pid", 0.1)
+    for name, (rc, err) in nodes.wait().items():
+        assert rc == 0, f"{name}: {err}"
+    summary, rig = nodes.json("summary.json"), nodes.json("rig.json")
     assert summary["transport"]["tx_enobufs"] + rig["transport"]["tx_enobufs"] > 0
     assert summary["lost_periods"] == 0
     assert_equal_results(out / "results.npz", offline_results("pid", 0.1))
@@ -336,7 +371,7 @@ def test_enobufs_transient_is_retried_and_persistent_stops_the_node(vcan, tmp_pa
     subprocess.run(["tc", "qdisc", "replace", "dev", IFACE, "root", "tbf", "rate", "8bit",
                     "burst", "16", "limit", "16"], check=True)
     out = tmp_path / "stuck"
-    r = run_hil("control", "--config", str(CONFIG), "--out", str(out), *BUS, timeout=300)
+    r = run_hil("control", "--config", str(CONFIG), "--out", str(out), *BUS, "--no-plot", timeout=300)
     assert r.returncode == 3, r.stderr
     assert "Traceback" not in r.stderr
     line = [ln for ln in r.stderr.splitlines() if ln.startswith("hil: error:")]
@@ -351,25 +386,21 @@ def test_interface_going_down_mid_run_ends_both_nodes_cleanly(vcan, tmp_path):
     ('Network is down'), exit 3, and keep what they had: results, frame log, rig truth."""
     rf = FrameSet(DBC_NAME)
     out = tmp_path / "run"
-    run = subprocess.Popen(hil_cmd("run", "--config", str(CONFIG), "--controller", "pid",
-                                   "--duration", "30", "--out", str(out), *BUS),
-                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           stdin=subprocess.DEVNULL)
+    nodes = Nodes(out, "pid", 30)
     try:
         wait_for_frames(rf["RIG_EncoderA"].frame_id, 100)
         subprocess.run(["ip", "link", "set", IFACE, "down"], check=True)
-        _, err = run.communicate(timeout=600)
     finally:
-        if run.poll() is None:
-            run.kill()
+        ended = nodes.wait()
         subprocess.run(["ip", "link", "set", IFACE, "up"], check=True)
-    assert run.returncode == 3, err
-    assert "Traceback" not in err
-    assert "Network is down" in err
-    summary = json.loads((out / "summary.json").read_text())
+    for name, (rc, err) in ended.items():
+        assert rc == 3, f"{name}: {err}"
+        assert "Traceback" not in err
+        errors = [ln for ln in err.splitlines() if ln.startswith("hil: error:")]
+        assert len(errors) == 1 and "Network is down" in errors[0], err
+    summary = nodes.json("summary.json")
     assert "Network is down" in summary["ended"]
-    rig = json.loads((out / "rig.json").read_text())
-    assert "Network is down" in rig["ended"]
+    assert "Network is down" in nodes.json("rig.json")["ended"]
     res = np.load(out / "results.npz")
     assert len(res["t"]) >= 100
     assert len((out / "frames.log").read_text().splitlines()) == summary["frames_logged"]
@@ -383,24 +414,14 @@ def test_dry_run_decodes_live_frames_and_never_commands_current(vcan, tmp_path):
     current."""
     rf = FrameSet(DBC_NAME)
     dump = Candump(tmp_path / "candump.log")
-    rig_out, ctrl_out = tmp_path / "rig", tmp_path / "ctrl"
-    common = ["--config", str(CONFIG), "--controller", "psfb", "--duration", "0.3",
-              "--pacing", "realtime", *BUS]
-    ctrl = subprocess.Popen(hil_cmd("control", *common, "--dry-run", "--out", str(ctrl_out)), cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
-    rig = subprocess.Popen(hil_cmd("rig", *common, "--out", str(rig_out)), cwd=ROOT,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
-    try:
-        _, rig_err = rig.communicate(timeout=600)
-        _, ctrl_err = ctrl.communicate(timeout=600)
-    finally:
-        for p in (rig, ctrl):
-            if p.poll() is None:
-                p.kill()
+    rig_out = ctrl_out = tmp_path / "run"
+    nodes = Nodes(ctrl_out, "psfb", 0.3, ctrl_extra=["--dry-run", "--pacing", "realtime"],
+                  rig_extra=["--pacing", "realtime"])
+    ended = nodes.wait()
     frames = dump.stop()
-    assert rig.returncode == 0, rig_err
-    assert ctrl.returncode == 0, ctrl_err
-    assert "DRY RUN" in ctrl_err
+    for name, (rc, err) in ended.items():
+        assert rc == 0, f"{name}: {err}"
+    assert "DRY RUN" in ended["control"][1]
     ids = Counter(f for _, f, _ in frames)
     for name in ("CTRL_AmpCommandA", "CTRL_AmpCommandB"):
         assert ids[rf[name].frame_id] == 0, f"{name} on the bus in a dry run"
