@@ -71,6 +71,10 @@ def test_realtime_two_processes_track(tmp_path):
     cfg["rig"] = str(CONFIG.parent / cfg["rig"])
     cfg["controller_file"] = str(CONFIG.parent / cfg["controller_file"])
     cfg["run"]["period_s"] = 0.01
+    # 25 periods without a command before the watchdog latches: a non-real-time kernel on a
+    # loaded 2-core machine (pytest + 3 processes) can stall a process for 50 ms, which
+    # tripped the default 0.05 s once in CI; a real rig sets this from its mechanics
+    cfg["run"]["watchdog_s"] = 0.25
     path = tmp_path / "rt.yaml"
     path.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "rt"
