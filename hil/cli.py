@@ -394,6 +394,41 @@ def cmd_analyze(args) -> int:
 
 
 # ----------------------------------------------------------------------------- demo
+def cmd_replay(args) -> int:
+    from hil.replay import LogError, read_log, replay
+    from hil.results import write_results
+
+    exp = load_experiment(args.config).with_overrides(controller=args.controller)
+    try:
+        log = read_log(Path(args.log))
+    except LogError as exc:
+        raise ConfigError(str(exc)) from None
+    rep = replay(log.frames, exp)
+    res = rep.pop("_results")
+    rep.update({"log": str(args.log), "config": str(exp.path), "log_counts": log.counts})
+    damaged = {k: v for k, v in log.counts.items() if k != "frames" and v}
+    print(f"{args.log}: {log.counts['frames']} frames read" + (f", skipped {damaged}" if damaged else ""))
+    print(f"replayed {rep['periods_replayed']} periods through {rep['law']} "
+          f"({rep['lost_periods']} lost, sensor frames {rep['sensor_frames']}); "
+          f"compared with the recorded commands in {rep['periods_compared']} periods")
+    if rep["periods_compared"]:
+        mx = ", ".join(f"{x:.4g}" for x in rep["max_diff_a"])
+        rms = ", ".join(f"{x:.4g}" for x in rep["rms_diff_a"])
+        first = rep["first_diverging_period"]
+        print(f"command difference per actuator: max [{mx}] A, RMS [{rms}] A; "
+              + ("identical in every period" if first is None else f"first diverging period {first}"))
+    else:
+        print("no recorded command frames to compare with (a log of the rig's frames only?)")
+    if args.out:
+        out = Path(args.out)
+        write_results(out, res, rep)
+        (out / "replay.json").write_text(json.dumps(rep, indent=2, sort_keys=True) + "\n")
+        print(f"-> {out / 'replay.json'}, {out / 'results.npz'}")
+    if args.strict and rep["periods_compared"] and rep["first_diverging_period"] is not None:
+        return 4
+    return 0
+
+
 def cmd_demo(args) -> int:
     from hil.results import load_summary
 
@@ -511,6 +546,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--duration", type=float, default=20.0)
     p.set_defaults(func=cmd_demo)
+    p = sub.add_parser("replay", help="feed a recorded log's sensor frames through a law offline and "
+                                       "compare its commands with the recorded ones")
+    p.add_argument("log", help="frame log: candump .log, .asc, .blf, .csv, ... (python-can's readers)")
+    p.add_argument("--config", required=True, help="experiment YAML the log was recorded with")
+    p.add_argument("--controller", help="law by registry name (overrides the config)")
+    p.add_argument("--out", help="write replay.json and results.npz here")
+    p.add_argument("--strict", action="store_true", help="exit 4 if any period's command differs")
+    p.set_defaults(func=cmd_replay)
     p = sub.add_parser("hub", help="start a loopback CAN hub on 127.0.0.1 for two-terminal use")
     p.add_argument("--port", type=int, default=54701)
     p.set_defaults(func=cmd_hub)
