@@ -41,6 +41,17 @@ CONTROLLER_STATUS = {
 TX_RETRY_SLEEP_S = 0.0002
 
 
+def new_transport_counts() -> dict:
+    """The counters a node keeps in its core's `transport` (ENOBUFS refusals, error frames
+    by class), filled by send_frame / count_error_frame."""
+    return {"tx_enobufs": 0, "error_frames": {}}
+
+
+def transport_summary(counts: dict) -> dict:
+    """A JSON-ready copy of `counts` for summary.json / rig.json."""
+    return {"tx_enobufs": int(counts["tx_enobufs"]), "error_frames": dict(counts["error_frames"])}
+
+
 class TxQueueFull(Exception):
     """ENOBUFS persisted longer than the node's retry budget."""
 
@@ -57,7 +68,7 @@ def send_frame(bus: can.BusABC, msg: can.Message, *, retry_s: float, counts: dic
         except can.CanOperationError as exc:
             if exc.error_code != errno.ENOBUFS:
                 raise
-            counts["tx_enobufs"] = counts.get("tx_enobufs", 0) + 1
+            counts["tx_enobufs"] += 1
             now = time.monotonic()
             if deadline is None:
                 deadline = now + retry_s
@@ -88,7 +99,7 @@ def count_error_frame(msg: can.Message, counts: dict, warn=None) -> list[str]:
     """Count an error frame by class in counts['error_frames'][class]; call `warn(line)` the
     first time a class is seen. Returns the class names."""
     names = classify_error_frame(msg)
-    per = counts.setdefault("error_frames", {})
+    per = counts["error_frames"]
     for name in names:
         if name not in per and warn is not None:
             warn(f"CAN error frame: {name} (id 0x{msg.arbitration_id:08X}, "

@@ -47,12 +47,17 @@ def parse_bus_option(text: str) -> dict:
     return cfg
 
 
-def _bus_cfg(args, exp) -> dict:
+def _explicit_bus(args) -> dict | None:
+    """The bus given on the command line (hidden --bus-json from a supervisor, or --bus)."""
     if getattr(args, "bus_json", None):
         return json.loads(args.bus_json)
     if getattr(args, "bus", None):
         return parse_bus_option(args.bus)
-    return resolve_auto(exp.bus)
+    return None
+
+
+def _bus_cfg(args, exp) -> dict:
+    return _explicit_bus(args) or resolve_auto(exp.bus)
 
 
 # ----------------------------------------------------------------------------- sim
@@ -183,7 +188,7 @@ def cmd_control(args) -> int:
     if log_path is not None:
         log_path.parent.mkdir(parents=True, exist_ok=True)
     log = FrameLog(log_path)
-    dry = bool(getattr(args, "dry_run", False))
+    dry = args.dry_run
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     would_path = (out / "would_command.log") if (dry and out is not None) else None
@@ -327,9 +332,7 @@ def auto_transport(exp) -> tuple[dict | None, bool]:
 
 def cmd_run(args) -> int:
     out = Path(args.out)
-    bus_cfg = json.loads(args.bus_json) if args.bus_json else None
-    if bus_cfg is None and args.bus:
-        bus_cfg = parse_bus_option(args.bus)
+    bus_cfg = _explicit_bus(args)
     if bus_cfg is None:
         exp = load_experiment(args.config)
         bus_cfg, netns = auto_transport(exp)
@@ -403,8 +406,7 @@ def cmd_replay(args) -> int:
         log = read_log(Path(args.log))
     except LogError as exc:
         raise ConfigError(str(exc)) from None
-    rep = replay(log.frames, exp)
-    res = rep.pop("_results")
+    rep, res = replay(log.frames, exp)
     rep.update({"log": str(args.log), "config": str(exp.path), "log_counts": log.counts})
     damaged = {k: v for k, v in log.counts.items() if k != "frames" and v}
     print(f"{args.log}: {log.counts['frames']} frames read" + (f", skipped {damaged}" if damaged else ""))

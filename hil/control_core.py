@@ -10,6 +10,7 @@ import time
 import numpy as np
 
 from controllers.base import Controller
+from drivers.canio import new_transport_counts, transport_summary
 from drivers.tendon_rig import SensorAssembler, TendonRigCodec
 from models.signals import TendonMeasurement
 
@@ -29,7 +30,7 @@ class TendonControllerCore:
         self.clamp_counts = np.zeros(codec.layout.m, dtype=int)
         self.unknown_ids = 0
         self.own_id_received = 0
-        self.transport: dict = {"tx_enobufs": 0, "error_frames": {}}   # filled by the bus node
+        self.transport = new_transport_counts()                         # filled by the bus node
         self.rig_state: int | None = None
         self.rig_watchdog = False
         self.rec: dict[str, list] = {k: [] for k in
@@ -133,8 +134,7 @@ class TendonControllerCore:
             "sensor_frames": dict(self.assembler.counts),
             "unknown_ids": int(self.unknown_ids),
             "own_id_frames_received": int(self.own_id_received),
-            "transport": {"tx_enobufs": int(self.transport.get("tx_enobufs", 0)),
-                          "error_frames": dict(self.transport.get("error_frames", {}))},
+            "transport": transport_summary(self.transport),
             "compute_us_p50": float(np.percentile(comp, 50) * 1e6) if len(comp) else None,
             "compute_us_p99": float(np.percentile(comp, 99) * 1e6) if len(comp) else None,
         }

@@ -54,19 +54,20 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     def send(msg):
         try:
             send_frame(bus, msg, retry_s=tx_queue_full_s, counts=counts)
-        except TxQueueFull as exc:
-            raise ControlNodeError(f"bus send failed: {exc}") from None
-        except can.CanError as exc:
+        except (TxQueueFull, can.CanError) as exc:
             raise ControlNodeError(f"bus send failed: {exc}") from None
         msg.timestamp = time.time()
         msg.is_rx = False
         log(msg)
 
+    def announce():                               # amplifier enable (or not) + heartbeat
+        send(core.enable_frame(not dry_run))
+        send(core.status_frame("DRYRUN" if dry_run else "READY"))
+
     run_state = "DRYRUN" if dry_run else "RUNNING"
     status_every = max(1, int(round(0.01 / core.T)))
     enable_every = max(1, int(round(0.1 / core.T)))
-    send(core.enable_frame(not dry_run))
-    send(core.status_frame("DRYRUN" if dry_run else "READY"))
+    announce()
     started = False
     start_deadline = time.monotonic() + startup_timeout_s
     next_ready = time.monotonic() + 0.01
@@ -82,8 +83,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
             if now > start_deadline:
                 raise ControlNodeError(f"no sensor frames from the rig within {startup_timeout_s:g} s")
             if now >= next_ready:                 # a rig may join late: repeat both
-                send(core.enable_frame(not dry_run))
-                send(core.status_frame("DRYRUN" if dry_run else "READY"))
+                announce()
                 next_ready = now + 0.01
             timeout = 0.01
         else:

@@ -80,8 +80,9 @@ def read_log(path: Path) -> LogRead:
     return LogRead(frames, counts)
 
 
-def replay(frames: list[can.Message], exp, law=None) -> dict:
-    """Feed the rig's frames through a fresh controller; compare with the recorded commands."""
+def replay(frames: list[can.Message], exp, law=None) -> tuple[dict, dict]:
+    """Feed the rig's frames through a fresh controller; compare with the recorded commands.
+    Returns (report, the controller's results arrays)."""
     hw = exp.hardware
     codec = TendonRigCodec(exp.model.n, exp.model.m, hw.encoder, hw.cells, hw.amplifier)
     core = TendonControllerCore(law if law is not None else exp.make_law(), codec, exp.run.period_s)
@@ -137,7 +138,7 @@ def replay(frames: list[can.Message], exp, law=None) -> dict:
         ks, first = np.zeros(0, dtype=int), None
         max_a = rms_a = np.full(m, np.nan)
     summary = core.summary()
-    return {
+    report = {
         "law": core.law.registry_name,
         "periods_replayed": int(summary["periods"]),
         "periods_compared": int(len(rows)),
@@ -147,8 +148,8 @@ def replay(frames: list[can.Message], exp, law=None) -> dict:
         "counts": counts, "lost_periods": summary["lost_periods"],
         "sensor_frames": summary["sensor_frames"], "unknown_ids": summary["unknown_ids"],
         "rms_error_deg": summary["rms_error_deg"],
-        "_results": core.results(),
     }
+    return report, core.results()
 
 
 def codes_of(codec: TendonRigCodec, msgs) -> np.ndarray:

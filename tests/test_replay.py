@@ -36,7 +36,7 @@ def test_replay_of_a_lockstep_run_reproduces_its_commands_exactly(recorded, tmp_
                        capture_output=True)
     log = read_log(path)
     assert log.counts["bad_lines"] == 0 and log.counts["truncated"] == 0
-    rep = replay(log.frames, load_experiment(CONFIG).with_overrides(controller="psfb"))
+    rep, _ = replay(log.frames, load_experiment(CONFIG).with_overrides(controller="psfb"))
     assert rep["periods_replayed"] == rep["periods_compared"] == 500
     assert rep["first_diverging_period"] is None
     assert rep["max_diff_a"] == [0.0] * 4

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from drivers.canio import new_transport_counts, transport_summary
 from drivers.channels import Amplifier, Encoder, LoadCell
 from drivers.tendon_rig import TendonRigCodec
 from virtual_rig.tendon_plant import TendonPlant, TendonRigParams
@@ -51,7 +52,7 @@ class TendonRigCore:
         self._cmd_counter: int | None = None
         self.counts = {"ok": 0, "crc": 0, "dlc": 0, "unknown_id": 0, "stale_command": 0}
         self.controller_state: int | None = None
-        self.transport: dict = {"tx_enobufs": 0, "error_frames": {}}   # filled by the bus node
+        self.transport = new_transport_counts()                         # filled by the bus node
         self.enable_seen = False
         self.rec_t: list[float] = []
         self.rec_x: list[np.ndarray] = []
@@ -160,8 +161,7 @@ class TendonRigCore:
                 "missed_command_periods": int(self.missed_command_periods),
                 "watchdog_trips": int(self.watchdog_trips),
                 "amp_clamp_counts": self.clamp_counts.tolist(),
-                "transport": {"tx_enobufs": int(self.transport.get("tx_enobufs", 0)),
-                              "error_frames": dict(self.transport.get("error_frames", {}))}}
+                "transport": transport_summary(self.transport)}
 
     def truth(self) -> dict[str, np.ndarray]:
         x = np.array(self.rec_x) if self.rec_x else np.zeros((0, 2 * (self.p.n + self.p.m)))
