@@ -68,15 +68,23 @@ def cmd_sim(args) -> int:
     exp = _experiment(args)
     out = Path(args.out)
     if args.continuous:
+        if args.log:
+            raise ConfigError("--log: the continuous run exchanges no frames; log a sampled run (drop --continuous)")
         return _sim_continuous(exp, out, args)
+    from hil.control_node import FrameLog
+    log = FrameLog(Path(args.log) if args.log else None)
     t0 = time.perf_counter()
-    rig, ctrl = run_offline(exp, progress=None if args.quiet else _progress(f"[sim {exp.law}]"))
+    try:
+        rig, ctrl = run_offline(exp, progress=None if args.quiet else _progress(f"[sim {exp.law}]"),
+                                log=log if args.log else None)
+    finally:
+        log.close()
     wall = time.perf_counter() - t0
     res = ctrl.results()
     summary = ctrl.summary()
     summary.update({"config": str(exp.path), "mode": "offline", "pacing": exp.run.pacing,
                     "period_s": exp.run.period_s, "wall_s": wall, "rig": rig.summary(),
-                    "deadline_misses": 0})
+                    "deadline_misses": 0, "frame_log": args.log, "frames_logged": log.count})
     write_results(out, res, summary, rig.truth())
     if not args.no_plot:
         plot_results(out, res, f"{exp.name} / {exp.law} (offline)")
@@ -173,20 +181,15 @@ def cmd_rig(args) -> int:
 
 
 def cmd_control(args) -> int:
-    from drivers.tendon_rig import TendonRigCodec
     from hil.control_core import TendonControllerCore
     from hil.control_node import FrameLog, run_controller
     from hil.results import plot_results, write_results
 
     exp = _experiment(args)
     bus_cfg = _bus_cfg(args, exp)
-    hw = exp.hardware
-    codec = TendonRigCodec(exp.model.n, exp.model.m, hw.encoder, hw.cells, hw.amplifier)
-    core = TendonControllerCore(exp.make_law(), codec, exp.run.period_s)
+    core = TendonControllerCore(exp.make_law(), exp.controller_codec(), exp.run.period_s)
     out = Path(args.out) if args.out else None
     log_path = Path(args.log) if args.log else (out / "frames.log" if out else None)
-    if log_path is not None:
-        log_path.parent.mkdir(parents=True, exist_ok=True)
     log = FrameLog(log_path)
     dry = args.dry_run
     if out is not None:
@@ -431,6 +434,59 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def cmd_calibrate(args) -> int:
+    import datetime
+
+    from hil.calibrate import CalibrationError, calibrate, calibration_yaml, plot_calibration
+    from hil.replay import LogError, read_log
+
+    exp = load_experiment(args.config)
+    out = Path(args.out)
+    if out.suffix.lower() not in (".yaml", ".yml"):
+        raise ConfigError(f"--out {out}: expected a .yaml file name (the PNG goes beside it)")
+    try:
+        log = read_log(Path(args.log))
+        rep = calibrate(log.frames, exp, noise_n=args.noise)
+    except (LogError, CalibrationError) as exc:
+        raise ConfigError(f"{args.log}: {exc}" if isinstance(exc, CalibrationError) else str(exc)) from None
+    rep["counts"].update({f"log_{k}": v for k, v in log.counts.items() if k != "frames"})
+    c = rep["counts"]
+    damaged = {k: v for k, v in log.counts.items() if k != "frames" and v}
+    print(f"{args.log}: {c['frames']} frames" + (f" (read problems: {damaged})" if damaged else "")
+          + f"; {c['complete_sets']} complete sensor sets; rejected: decode error "
+          f"{sum(c['decode_error'].values())} frames {c['decode_error']}, missing partner frame "
+          f"{c['missing_partner_sets']} sets ({c['missing_partner_frames']} frames); unknown ids "
+          f"{c['unknown_id']}, duplicates {c['duplicate_frames']}, out of order {c['out_of_order_frames']}, "
+          f"gaps {c['gaps']} ({c['missing_periods']} periods)")
+    ref = exp.model.s2, exp.model.s3
+    print(f"{'tendon':>6} {'s2 [N/m]':>18} {'s3 [N/m^3]':>22} {'l_0 [um]':>14} {'RMS res [N]':>11} "
+          f"{'used':>6} {'saturated':>9} {'outliers':>8} {'range [N]':>12}" + ("  vs config s2, s3" if ref[0] is not None else ""))
+    for t in rep["tendons"]:
+        ci = t["ci95"]
+        line = (f"{t['tendon']:>6} {t['s2_n_per_m']:>9.1f} ± {ci['s2_n_per_m']:<6.1f} "
+                f"{t['s3_n_per_m3']:>11.4e} ± {ci['s3_n_per_m3']:<8.2e} "
+                f"{t['l0_m'] * 1e6:>7.1f} ± {ci['l0_m'] * 1e6:<4.1f} {t['rms_residual_n']:>11.4f} "
+                f"{t['samples_used']:>6} {t['rejected']['saturation']:>9} {t['rejected']['outlier']:>8} "
+                f"{t['tension_range_n'][0]:>5.2f}-{t['tension_range_n'][1]:<5.2f}")
+        if ref[0] is not None:
+            i = t["tendon"] - 1
+            line += f"  {t['s2_n_per_m'] / ref[0][i] - 1:+.1%}, {t['s3_n_per_m3'] / ref[1][i] - 1:+.1%}"
+        print(line)
+    if not all(t["converged"] for t in rep["tendons"]):
+        print("hil calibrate: warning: the least-squares refinement did not converge for tendon(s) "
+              f"{[t['tendon'] for t in rep['tendons'] if not t['converged']]}", file=sys.stderr)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    source = f"hil calibrate {args.log} --config {args.config} ({datetime.date.today().isoformat()})"
+    out.write_text(calibration_yaml(rep, source))
+    wrote = [str(out)]
+    if not args.no_plot:
+        png = out.with_suffix(".png")
+        plot_calibration(png, rep, ref if ref[0] is not None else None)
+        wrote.append(str(png))
+    print(f"-> {', '.join(wrote)}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from hil.results import load_summary
 
@@ -507,6 +563,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sim", help="offline run: same rig and controller objects, no bus")
     common(p, out_required=True)
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--log", help="write every frame (virtual time stamps k*period) to this log; "
+                                 "suffix picks the format (.log candump, .asc, .blf, .csv)")
     p.add_argument("--continuous", action="store_true",
                    help="integrate plant and law states together (solve_ivp), no sampling")
     p.set_defaults(func=cmd_sim)
@@ -556,6 +614,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="write replay.json and results.npz here")
     p.add_argument("--strict", action="store_true", help="exit 4 if any period's command differs")
     p.set_defaults(func=cmd_replay)
+    p = sub.add_parser("calibrate", help="fit each tendon's curve (5.1) s2, s3, l_0 from a logged run "
+                                         "(the `calibrate` law's co-contraction ramps)")
+    p.add_argument("log", help="frame log: candump .log, .asc, .blf, .csv, ... (python-can's readers)")
+    p.add_argument("--config", required=True, help="experiment YAML the log was recorded with (rig layout, "
+                                                  "J_j, R_a, sensor scaling)")
+    p.add_argument("--out", required=True, help="stiffness YAML to write (the PNG is written beside it)")
+    p.add_argument("--noise", type=float, help="load-cell noise in N (default: estimated from the log)")
+    p.add_argument("--no-plot", action="store_true", help="no PNG")
+    p.set_defaults(func=cmd_calibrate)
     p = sub.add_parser("hub", help="start a loopback CAN hub on 127.0.0.1 for two-terminal use")
     p.add_argument("--port", type=int, default=54701)
     p.set_defaults(func=cmd_hub)

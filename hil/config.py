@@ -8,6 +8,14 @@
     run: {duration_s: 20, period_s: 0.001, pacing: lockstep, ...}
     bus: {interface: auto}                        # or socketcan/udp_multicast/virtual/remote/...
 
+    rig_overrides: {...}                          # merged into the rig file (deep)
+    controller_overrides: {...}                   # merged into the controller file (deep)
+
+A tendon curve fitted by `hil calibrate` is used by naming its output file: controller
+file `model: {tendon_curve: stiffness.yaml}` (what the model-based laws assume), rig file
+`tendons: {tendon_curve: stiffness.yaml}` (a virtual rig of the calibrated tendons, in
+place of its s2_n_per_m, s3_n_per_m3), or either through the override blocks above.
+
 Relative paths are relative to the file that names them. `--config NAME` also finds
 the experiment files shipped in configs/ (works from a wheel too).
 """
@@ -150,6 +158,13 @@ class Experiment:
                               f"{self.controller_path} describes n={self.model.n}, m={self.model.m}")
         return p
 
+    def controller_codec(self, channel: str | None = None):
+        """The controller side's frame codec: the layout of this rig, the controller's
+        own view of the sensors and amplifiers (the hardware section)."""
+        from drivers.tendon_rig import TendonRigCodec
+        hw = self.hardware
+        return TendonRigCodec(self.model.n, self.model.m, hw.encoder, hw.cells, hw.amplifier, channel=channel)
+
     def gains(self, law: str | None = None) -> dict:
         law = law or self.law
         if law not in self.laws:
@@ -197,7 +212,31 @@ def deep_merge(base: dict, over: dict) -> dict:
 
 
 EXPERIMENT_KEYS = {"name", "description", "kind", "base", "rig", "controller_file", "controller",
-                   "trajectory", "run", "bus", "rig_overrides", "continuous", "gains"}
+                   "trajectory", "run", "bus", "rig_overrides", "controller_overrides", "continuous", "gains"}
+
+# where a `hil calibrate` output can be named instead of s2/s3 values: (section, key) of the
+# rig file and of the controller file, and the override blocks of an experiment that reach them
+CURVE_REFS = {"rig_overrides": ("tendons", "tendon_curve"), "controller_overrides": ("model", "tendon_curve")}
+
+
+def _resolve_curve_ref(d: dict, section: str, base: Path) -> None:
+    """Make a file reference d[section]['tendon_curve'] absolute (relative to `base`)."""
+    sec = d.get(section)
+    if isinstance(sec, dict) and isinstance(sec.get("tendon_curve"), str):
+        sec["tendon_curve"] = str((base / sec["tendon_curve"]).resolve())
+
+
+def load_curve_file(path: str, where: str) -> dict:
+    """The `tendon_curve` mapping of a `hil calibrate` output (s2_n_per_m, s3_n_per_m3, source)."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{where}: no such file {p}")
+    tc = load_yaml(p).get("tendon_curve")
+    if not isinstance(tc, dict) or "s2_n_per_m" not in tc or "s3_n_per_m3" not in tc:
+        raise ConfigError(f"{where}: {p} has no tendon_curve mapping with s2_n_per_m, s3_n_per_m3 "
+                          f"(is it a `hil calibrate` output?)")
+    return {"s2_n_per_m": tc["s2_n_per_m"], "s3_n_per_m3": tc["s3_n_per_m3"],
+            "source": f"{p} ({tc.get('source', 'no source given')})"}
 
 
 def load_experiment_dict(path: Path, depth: int = 0) -> dict:
@@ -208,6 +247,9 @@ def load_experiment_dict(path: Path, depth: int = 0) -> dict:
     for key in ("rig", "controller_file"):
         if key in d:
             d[key] = str((path.parent / require(d, key, str(path), str)).resolve())
+    for key, (section, _) in CURVE_REFS.items():
+        if isinstance(d.get(key), dict):
+            _resolve_curve_ref(d[key], section, path.parent)
     if "base" not in d:
         return d
     if depth > 4:
@@ -219,6 +261,17 @@ def load_experiment_dict(path: Path, depth: int = 0) -> dict:
     return deep_merge(load_experiment_dict(base_path, depth + 1), over)
 
 
+def _with_overrides(base: dict, exp: dict, key: str, base_path: Path, where: str) -> dict:
+    """A rig or controller mapping with the experiment's `key` block merged in; a curve file
+    named in the base file itself is made relative to that file first."""
+    _resolve_curve_ref(base, CURVE_REFS[key][0], base_path.parent)
+    if exp.get(key) is None:
+        return base
+    if not isinstance(exp[key], dict):
+        raise ConfigError(f"{where}.{key}: expected a mapping")
+    return deep_merge(base, exp[key])
+
+
 def load_experiment(name: str | Path) -> Experiment:
     path = resolve_config_path(name).resolve()
     d = load_experiment_dict(path)
@@ -227,13 +280,17 @@ def load_experiment(name: str | Path) -> Experiment:
     if kind != "tendon":
         raise ConfigError(f"{where}.kind: unknown rig kind {kind!r} (known: tendon)")
     rig_path = (path.parent / require(d, "rig", where, str)).resolve()
-    rig_dict = load_yaml(rig_path)
-    if d.get("rig_overrides") is not None:
-        if not isinstance(d["rig_overrides"], dict):
-            raise ConfigError(f"{where}.rig_overrides: expected a mapping")
-        rig_dict = deep_merge(rig_dict, d["rig_overrides"])
     ctrl_path = (path.parent / require(d, "controller_file", where, str)).resolve()
-    cdict = load_yaml(ctrl_path)
+    rig_dict = _with_overrides(load_yaml(rig_path), d, "rig_overrides", rig_path, where)
+    tend = rig_dict.get("tendons")
+    if isinstance(tend, dict) and isinstance(tend.get("tendon_curve"), str):
+        # a calibrated curve replaces the rig's s2, s3 (the rig's other tendon keys stay)
+        tend.update({k: v for k, v in load_curve_file(tend.pop("tendon_curve"), f"{where}: rig tendons.tendon_curve")
+                     .items() if k != "source"})
+    cdict = _with_overrides(load_yaml(ctrl_path), d, "controller_overrides", ctrl_path, where)
+    cmodel = cdict.get("model")
+    if isinstance(cmodel, dict) and isinstance(cmodel.get("tendon_curve"), str):
+        cmodel["tendon_curve"] = load_curve_file(cmodel["tendon_curve"], f"{where}: controller model.tendon_curve")
     no_extra_keys(cdict, {"description", "model", "hardware", "laws"}, str(ctrl_path))
     model = ControllerModel.from_dict(require(cdict, "model", str(ctrl_path), dict), f"{ctrl_path}.model")
     hardware = Hardware.from_dict(cdict.get("hardware", {}) or {}, model.m, f"{ctrl_path}.hardware")

@@ -9,6 +9,7 @@ import can
 
 from drivers.canio import TxQueueFull, count_error_frame, is_bus_off, send_frame
 from hil.control_core import TendonControllerCore
+from models.validate import ConfigError
 
 
 class ControlNodeError(Exception):
@@ -20,8 +21,14 @@ class FrameLog:
 
     def __init__(self, path: Path | None):
         self.path = path
-        self.writer = can.Logger(str(path)) if path is not None else None
+        self.writer = None
         self.count = 0
+        if path is not None:
+            try:
+                Path(path).parent.mkdir(parents=True, exist_ok=True)
+                self.writer = can.Logger(str(path))
+            except (OSError, ValueError) as exc:     # unwritable place, unknown suffix
+                raise ConfigError(f"frame log {path}: cannot open ({getattr(exc, 'strerror', None) or exc})") from None
 
     def __call__(self, msg: can.Message) -> None:
         if self.writer is not None:

@@ -3,7 +3,6 @@ directly (no bus, no clock). Every frame is encoded and decoded exactly as on th
 so a lock-step bus run of the same config produces identical results."""
 from __future__ import annotations
 
-from drivers.tendon_rig import TendonRigCodec
 from hil.config import Experiment
 from hil.control_core import TendonControllerCore
 from virtual_rig.tendon_rig import TendonRigCore
@@ -13,8 +12,7 @@ def make_cores(exp: Experiment, law_name: str | None = None):
     params = exp.rig_params()
     rig = TendonRigCore(params, exp.run.period_s, delay_periods=exp.run.command_delay_periods,
                         watchdog_s=exp.run.watchdog_s, lockstep=exp.run.pacing == "lockstep")
-    hw = exp.hardware
-    codec = TendonRigCodec(exp.model.n, exp.model.m, hw.encoder, hw.cells, hw.amplifier)
+    codec = exp.controller_codec()
     ctrl = TendonControllerCore(exp.make_law(law_name), codec, exp.run.period_s)
     return rig, ctrl
 
@@ -23,13 +21,27 @@ def n_periods(exp: Experiment) -> int:
     return int(round(exp.run.duration_s / exp.run.period_s))
 
 
-def run_offline(exp: Experiment, progress=None):
+def run_offline(exp: Experiment, progress=None, log=None):
+    """Lock-step loop. `log(msg)`, if given, receives every frame on its way (the enable
+    frame, each period's sensor frames and the command frames they produced), time-stamped
+    k * period on the virtual clock, in the order a bus would carry them."""
     rig, ctrl = make_cores(exp)
-    rig.handle(ctrl.enable_frame(True))
+    enable = ctrl.enable_frame(True)
+    if log is not None:
+        enable.timestamp = 0.0
+        log(enable)
+    rig.handle(enable)
     total = n_periods(exp)
+    T = exp.run.period_s
     for k in range(total):
         for frame in rig.sensor_frames():
+            if log is not None:
+                frame.timestamp = k * T
+                log(frame)
             for reply in ctrl.handle(frame):
+                if log is not None:
+                    reply.timestamp = k * T
+                    log(reply)
                 rig.handle(reply)
         rig.advance()
         if progress is not None and k % 1000 == 0:

@@ -83,8 +83,7 @@ def read_log(path: Path) -> LogRead:
 def replay(frames: list[can.Message], exp, law=None) -> tuple[dict, dict]:
     """Feed the rig's frames through a fresh controller; compare with the recorded commands.
     Returns (report, the controller's results arrays)."""
-    hw = exp.hardware
-    codec = TendonRigCodec(exp.model.n, exp.model.m, hw.encoder, hw.cells, hw.amplifier)
+    codec = exp.controller_codec()
     core = TendonControllerCore(law if law is not None else exp.make_law(), codec, exp.run.period_s)
     fs = codec.frames
     rig_ids, ctrl_ids = fs.ids_sent_by("RIG"), fs.ids_sent_by("CTRL")

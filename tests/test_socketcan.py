@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from drivers.frames import FrameSet
-from drivers.tendon_rig import DBC_NAME, TendonRigCodec
+from drivers.tendon_rig import DBC_NAME
 from hil.config import load_experiment
 from hil.offline import run_offline
 
@@ -150,9 +150,7 @@ def wait_for_frames(frame_id: int, count: int, timeout_s: float = 300.0) -> None
 
 def codec_and_frames():
     exp = load_experiment(CONFIG)
-    hw = exp.hardware
-    codec = TendonRigCodec(exp.model.n, exp.model.m, hw.encoder, hw.cells, hw.amplifier)
-    return exp, codec, FrameSet(DBC_NAME)
+    return exp, exp.controller_codec(), FrameSet(DBC_NAME)
 
 
 def cansend_string(msg) -> str:

@@ -71,3 +71,18 @@ laws:
   replay:
     table: ../../tests/data/replay_bias.csv
     after_end: hold
+  calibrate:                           # tendon-stiffness excitation (issue 5, controllers/calibrate.py)
+    # links held at the pose of reset by PID; Table 5.1's gains are unstable at the low end of the
+    # ramp (`hil analyze <rig>-calibrate --at 9`: |mu| 1.004 at 0.5 N); these are stable at 1, 5, 9 s
+    kp: [20, 20]
+    kd: [0.6, 0.2]
+    ki: [2, 2]
+    derivative_cutoff_rad_s: 80
+    tension_floor_n: 0.2               # no tendon commanded below this (stays taut)
+    tension_low_n: 0.5                 # ramp range: covers 0.9 ... 8.7 N (pid, psfb runs of the 20 s experiment)
+    tension_high_n: 12.0
+    max_tension_n: 15.0                # measured tension above this: latch, ramp down
+    ramp_time_s: 4.0                   # per leg: 2.9 N/s, slow next to the 330-540 rad/s tendon mode
+    cycles: 2
+    settle_s: 1.0
+    source: chosen (issue 5); schedule 1 + 2*2*4 = 17 s

@@ -82,3 +82,18 @@ laws:
     J_hat: 0.8e-6
     B_hat: 2.0e-4
     source: Table 4.2, (4.11), Sec. 4.1 (80 % estimates)
+  calibrate:                           # tendon-stiffness excitation (issue 5, controllers/calibrate.py)
+    # links held at the pose of reset by PID; Table 5.1's gains are unstable at the low end of the
+    # ramp (`hil analyze <rig>-calibrate --at 9`: |mu| 1.004 at 0.5 N); these are stable at 1, 5, 9 s
+    kp: [6, 6]
+    kd: [0.17, 0.06]
+    ki: [0.6, 0.6]
+    derivative_cutoff_rad_s: 80
+    tension_floor_n: 0.2               # no tendon commanded below this (stays taut)
+    tension_low_n: 0.5                 # ramp range: covers the Ch.4 runs
+    tension_high_n: 12.0
+    max_tension_n: 15.0                # measured tension above this: latch, ramp down
+    ramp_time_s: 4.0                   # per leg: 2.9 N/s, slow next to the 330-540 rad/s tendon mode
+    cycles: 2
+    settle_s: 1.0
+    source: chosen (issue 5); schedule 1 + 2*2*4 = 17 s
