@@ -98,8 +98,12 @@ def extract_samples(frames, exp) -> dict:
     a set that never completes is rejected as `missing_partner` (its frames are counted),
     frames whose E2E CRC or length is wrong as `decode_error`. Unknown ids and frames of
     other messages (commands, status) are counted and skipped. Periods missing between two
-    complete sets are counted (`gaps`, `missing_periods`: from the alive counters when the
-    sets are less than 8 periods apart, from the time stamps when further); the
+    complete sets are counted (`gaps`, `missing_periods`): from the alive counters, and
+    when two sets are more than 8 log periods apart (the log period is the median spacing
+    of one message's stamps: a lock-step run's wall time per period is not T) the multiple
+    of 16 periods nearest the time estimate is added. A stall of a lock-step run without a
+    loss longer than 8 log periods can so be counted as a gap of 16 (only counted; the
+    samples are unaffected); the
     encoder unwrapping stays valid across a gap as long as no encoder moved by half its
     16-bit wire range (1.6 revolutions) during it."""
     from drivers.channels import EncoderUnwrapper
@@ -108,7 +112,6 @@ def extract_samples(frames, exp) -> dict:
     lay = codec.layout
     needed = list(lay.sensor_messages)
     T = exp.run.period_s
-    window = 8 * T
     counts = {"frames": len(frames), "unknown_id": 0, "other_messages": 0, "sensor_frames": 0,
               "decode_error": {"crc": 0, "dlc": 0}, "missing_partner_sets": 0,
               "missing_partner_frames": 0, "duplicate_frames": 0, "out_of_order_frames": 0,
@@ -117,6 +120,13 @@ def extract_samples(frames, exp) -> dict:
     if len(stamps):
         counts["out_of_order_frames"] = int(np.sum(stamps < np.maximum.accumulate(stamps) - 1e-9))
     order = np.argsort(stamps, kind="stable")
+    # the log's own period: wall time per period differs from T in a lock-step run
+    first_id = codec.frames[needed[0]].frame_id
+    t_first = np.sort(stamps[[i for i, f in enumerate(frames) if f.arbitration_id == first_id]])
+    spacing = float(np.median(np.diff(t_first))) if len(t_first) > 2 else T
+    spacing = spacing if spacing > 0 else T
+    window = 8 * max(T, spacing)
+    counts["log_period_s"] = spacing
     open_sets: dict[int, list] = {}          # counter -> [t_first, {name: values}, stamps...]
     complete: list[tuple[float, dict]] = []
 
@@ -175,7 +185,10 @@ def extract_samples(frames, exp) -> dict:
     for (t1, c1, _), (t2, c2, _) in zip(complete, complete[1:]):
         # periods missing between two sets: from the alive counters while the stamps are
         # within half a counter cycle (receive-time jitter cannot fake a gap), else from time
-        missing = (c2 - c1 - 1) % 16 if t2 - t1 < window else max(int(round((t2 - t1) / T)) - 1, 0)
+        missing = (c2 - c1 - 1) % 16
+        if t2 - t1 >= window:                  # beyond the counter's reach: the multiple of 16
+            est = (t2 - t1) / spacing - 1      # nearest the time estimate
+            missing += 16 * max(int(round((est - missing) / 16)), 0)
         if missing:
             counts["gaps"] += 1
             counts["missing_periods"] += missing
@@ -225,6 +238,17 @@ def calibrate(frames, exp, *, noise_n: float | None = None, min_span_n: float = 
         "u_m": u, "tension_n": smp["tension"], "saturated": smp["saturated"], "t": smp["t"]}}
 
 
+def _sig(x, digits: int = 6):
+    """Floats (also inside lists and mappings) to `digits` significant digits, for a readable file."""
+    if isinstance(x, float):
+        return float(f"{x:.{digits}g}")
+    if isinstance(x, list):
+        return [_sig(v, digits) for v in x]
+    if isinstance(x, dict):
+        return {k: _sig(v, digits) for k, v in x.items()}
+    return x
+
+
 def calibration_yaml(report: dict, source: str) -> str:
     """The output file: `tendon_curve` (what the configs read), then the fit's details."""
     import yaml
@@ -234,10 +258,10 @@ def calibration_yaml(report: dict, source: str) -> str:
                             "s3_n_per_m3": [float(f"{t['s3_n_per_m3']:.6e}") for t in ts],
                             "source": source},
            "slack_offset_m": [float(f"{t['l0_m']:.6e}") for t in ts],
-           "fit": [{k: t[k] for k in ("tendon", "s2_n_per_m", "s3_n_per_m3", "l0_m", "ci95", "rms_residual_n",
+           "fit": [{k: _sig(t[k]) for k in ("tendon", "s2_n_per_m", "s3_n_per_m3", "l0_m", "ci95", "rms_residual_n",
                                       "noise_n", "samples_used", "rejected", "tension_range_n",
                                       "elongation_range_m", "converged")} for t in ts],
-           "log": {k: v for k, v in report["counts"].items()}}
+           "log": _sig(dict(report["counts"]))}
     head = ("# Tendon force/elongation curve f = s2 l + s3 l^3 (5.1), fitted by `hil calibrate`.\n"
             "# Use it: controller file `model: {tendon_curve: THIS_FILE}` (the model-based laws), or a\n"
             "# rig file `tendons: {tendon_curve: THIS_FILE}` (a virtual rig of the calibrated tendons).\n"

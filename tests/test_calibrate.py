@@ -289,4 +289,7 @@ def test_calibration_run_over_the_bus_and_calibrate(tmp_path):
     r = _calibrate_cli(out / "frames.log", tmp_path / "stiffness.yaml", "--no-plot")
     assert r.returncode == 0, r.stderr
     doc = yaml.safe_load((tmp_path / "stiffness.yaml").read_text())
+    # a lock-step log's wall time per period is not T: no gap may be read into that
+    assert doc["log"]["complete_sets"] == 17500 and doc["log"]["gaps"] == 0
+    assert doc["log"]["missing_partner_sets"] == 0
     _assert_recovered(doc["fit"], load_experiment(ALTERED))
