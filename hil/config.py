@@ -30,6 +30,7 @@ import yaml
 
 from controllers.base import REGISTRY, ControllerModel
 from drivers.channels import Amplifier, Encoder, LoadCell
+from hil.realtime import RealtimeSettings
 from models.trajectory import Trajectory, trajectory_from_dict
 from models.validate import ConfigError, as_float, as_vector, no_extra_keys, require
 
@@ -81,11 +82,17 @@ class RunSettings:
     # how long a node retries a frame the kernel refuses with ENOBUFS (transmit queue
     # full) before it stops with an error; a healthy 1 Mbit/s bus drains a frame in ~0.13 ms
     tx_queue_full_s: float = 0.1
+    # real-time pacing of both nodes (hil/realtime.py); only used with pacing: realtime
+    realtime: RealtimeSettings = field(default_factory=RealtimeSettings)
 
     @classmethod
     def from_dict(cls, d: dict, where="run") -> "RunSettings":
         no_extra_keys(d, set(cls.__dataclass_fields__), where)
         out = cls()
+        if d.get("realtime") is not None:
+            if not isinstance(d["realtime"], dict):
+                raise ConfigError(f"{where}.realtime: expected a mapping")
+            out.realtime = RealtimeSettings.from_dict(d["realtime"], f"{where}.realtime")
         for key in ("duration_s", "period_s", "watchdog_s", "lockstep_timeout_s",
                     "startup_timeout_s", "sensor_timeout_s", "tx_queue_full_s"):
             if key in d:

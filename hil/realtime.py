@@ -1,0 +1,138 @@
+"""Real-time set-up and pacing for the two nodes (issue 7).
+
+`setup_realtime(rt, who, warn)` asks the kernel for what a real-time loop wants and says in
+one line per refusal what it did not get (the loop still runs):
+
+- timer slack 1 us (`prctl(PR_SET_TIMERSLACK)`; the default 50 us is added to every timed
+  sleep of a normal thread);
+- SCHED_FIFO at `priority` (needs CAP_SYS_NICE or `ulimit -r`);
+- CPU affinity to `cpu` (optional);
+- locked memory, `mlockall(MCL_CURRENT | MCL_FUTURE)` (needs `ulimit -l` or CAP_IPC_LOCK;
+  no page fault in the loop);
+- after warm-up, `gc.freeze()` (every object made so far moves to a generation the
+  collector never scans) and the collection thresholds raised, so a collection cannot
+  land in a period because of start-up garbage; the loops make no reference cycles.
+
+`wait_until(deadline, poll, spin_s)`: sleep-then-spin on the monotonic clock. `poll(t)`
+is called with a timeout (a blocking bus receive) until `spin_s` before the deadline,
+then with timeout 0 (a non-blocking receive) until the deadline: the wake-up error of
+the blocking wait (tens to hundreds of us) is replaced by the cost of one poll.
+
+`plain` mode is the baseline the benchmark compares with: none of the above, the wait is
+one blocking receive with the remaining time as timeout (what a first loop does).
+"""
+from __future__ import annotations
+
+import ctypes
+import gc
+import os
+import time
+from dataclasses import dataclass
+
+PR_SET_TIMERSLACK = 29
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+@dataclass
+class RealtimeSettings:
+    mode: str = "tuned"            # tuned | plain
+    priority: int = 50             # SCHED_FIFO priority (1..99); 0: leave the scheduler alone
+    cpu: int | None = None         # pin to this CPU (None: leave the affinity)
+    lock_memory: bool = True
+    timer_slack_ns: int = 1000
+    spin_s: float = 200e-6         # spin this long before each deadline
+    gc_freeze: bool = True
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "run.realtime") -> "RealtimeSettings":
+        from models.validate import ConfigError, as_float, no_extra_keys
+        no_extra_keys(d, set(cls.__dataclass_fields__), where)
+        out = cls()
+        if "mode" in d:
+            if d["mode"] not in ("tuned", "plain"):
+                raise ConfigError(f"{where}.mode: expected tuned or plain, got {d['mode']!r}")
+            out.mode = d["mode"]
+        if "priority" in d:
+            out.priority = int(as_float(d["priority"], f"{where}.priority", nonneg=True))
+            if out.priority > 99:
+                raise ConfigError(f"{where}.priority: SCHED_FIFO priorities are 1..99, got {out.priority}")
+        if d.get("cpu") is not None:
+            out.cpu = int(as_float(d["cpu"], f"{where}.cpu", nonneg=True))
+        for key in ("lock_memory", "gc_freeze"):
+            if key in d:
+                if not isinstance(d[key], bool):
+                    raise ConfigError(f"{where}.{key}: expected true or false")
+                setattr(out, key, d[key])
+        if "timer_slack_ns" in d:
+            out.timer_slack_ns = int(as_float(d["timer_slack_ns"], f"{where}.timer_slack_ns", positive=True))
+        if "spin_s" in d:
+            out.spin_s = as_float(d["spin_s"], f"{where}.spin_s", nonneg=True)
+            if out.spin_s > 0.01:
+                raise ConfigError(f"{where}.spin_s: {out.spin_s} s of spinning per period is not a spin")
+        return out
+
+
+def _libc():
+    try:
+        return ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return None
+
+
+def setup_realtime(rt: RealtimeSettings, who: str, warn) -> dict:
+    """Apply what `rt` asks for; returns what was obtained (for summary.json)."""
+    got = {"mode": rt.mode, "sched_fifo": False, "priority": 0, "cpu": None, "memory_locked": False,
+           "timer_slack_ns": None}
+    if rt.mode == "plain":
+        return got
+    libc = _libc()
+    if libc is not None and hasattr(libc, "prctl"):
+        if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(rt.timer_slack_ns), 0, 0, 0) == 0:
+            got["timer_slack_ns"] = rt.timer_slack_ns
+        else:
+            warn(f"{who}: timer slack not set ({os.strerror(ctypes.get_errno())}); sleeps wake up to 50 us late")
+    if rt.priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt.priority))
+            got["sched_fifo"], got["priority"] = True, rt.priority
+        except (PermissionError, OSError, AttributeError) as exc:
+            warn(f"{who}: no SCHED_FIFO priority {rt.priority} ({getattr(exc, 'strerror', None) or exc}); "
+                 f"running at normal priority (grant it: ulimit -r {rt.priority}, or chrt -f {rt.priority})")
+    if rt.cpu is not None:
+        try:
+            os.sched_setaffinity(0, {rt.cpu})
+            got["cpu"] = rt.cpu
+        except (OSError, ValueError) as exc:
+            warn(f"{who}: cannot pin to CPU {rt.cpu} ({getattr(exc, 'strerror', None) or exc}); affinity left as is")
+    if rt.lock_memory and libc is not None:
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            got["memory_locked"] = True
+        else:
+            warn(f"{who}: memory not locked ({os.strerror(ctypes.get_errno())}); page faults possible "
+                 f"in the loop (grant it: ulimit -l unlimited)")
+    return got
+
+
+def after_warmup(rt: RealtimeSettings) -> bool:
+    """Called once the loop runs (first periods done): freeze the heap made so far."""
+    if rt.mode == "plain" or not rt.gc_freeze:
+        return False
+    gc.collect()
+    gc.freeze()
+    # generation-0 collections still run for new cyclic garbage (the loop makes none),
+    # but rarely: the allocation count between them is raised from 700
+    gc.set_threshold(100_000, 50, 1000)
+    return True
+
+
+def wait_until(deadline: float, poll, spin_s: float) -> None:
+    """Call poll(timeout) until `deadline` (time.monotonic()): blocking until spin_s before
+    it, then non-blocking. spin_s = 0 is the plain blocking wait."""
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return
+        if remaining > spin_s:
+            poll(remaining - spin_s)
+        else:
+            poll(0.0)
