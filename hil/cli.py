@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -142,8 +143,23 @@ def ended_text(exc: BaseException | None) -> str:
     return f"error: {exc}"
 
 
+def _cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def _realtime_setup(exp, who: str):
+    """Real-time set-up of this node (pacing: realtime only): (what it got, the settings)."""
+    from drivers.realtime import setup_realtime
+    if exp.run.pacing != "realtime":
+        return {"mode": "lockstep"}, None
+    rt = exp.run.realtime
+    got = setup_realtime(rt, who, lambda line: print(f"[{who}] {line}", file=sys.stderr, flush=True))
+    return got, rt
+
+
 def cmd_rig(args) -> int:
-    from virtual_rig.node import run_rig
+    from virtual_rig.node import RigTiming, run_rig
     from virtual_rig.tendon_rig import TendonRigCore
     from hil.control_node import FrameLog
     from hil.offline import n_periods
@@ -156,13 +172,16 @@ def cmd_rig(args) -> int:
     log = FrameLog(Path(args.log) if args.log else None)
     bus = open_bus(bus_cfg)
     err = None
+    timing = RigTiming(n_periods(exp))
+    rt_got, rt = _realtime_setup(exp, "rig")
+    wall0, cpu0 = time.monotonic(), _cpu_s()
     try:
         print(f"[rig] {exp.name} on {describe(bus_cfg)}, {exp.run.pacing}, "
               f"{exp.run.duration_s:g} s at {1 / exp.run.period_s:g} Hz", file=sys.stderr, flush=True)
         run_rig(core, bus, n_periods(exp), lockstep=exp.run.pacing == "lockstep",
                 lockstep_timeout_s=exp.run.lockstep_timeout_s, startup_timeout_s=exp.run.startup_timeout_s,
                 progress=_progress("[rig]") if args.progress else None, on_frame=log,
-                tx_queue_full_s=exp.run.tx_queue_full_s)
+                tx_queue_full_s=exp.run.tx_queue_full_s, rt=rt, timing=timing)
     except BaseException as exc:  # noqa: BLE001 - re-raised below after the files are written
         err = exc
         raise
@@ -174,8 +193,10 @@ def cmd_rig(args) -> int:
             out.mkdir(parents=True, exist_ok=True)
             import numpy as np
             np.savez(out / "rig_truth.npz", **core.truth())
+            np.savez(out / "rig_timing.npz", **timing.arrays(core.k))
             summ = core.summary()
             summ["ended"] = ended_text(err)
+            summ.update({"realtime": rt_got, "wall_s": time.monotonic() - wall0, "cpu_s": _cpu_s() - cpu0})
             (out / "rig.json").write_text(json.dumps(summ, indent=2) + "\n")
     return 0
 
@@ -198,6 +219,8 @@ def cmd_control(args) -> int:
     would_log = FrameLog(would_path)
     bus = open_bus(bus_cfg)
     ended = "error"
+    rt_got, rt = _realtime_setup(exp, "control")
+    wall0, cpu0 = time.monotonic(), _cpu_s()
 
     def warn(line):
         print(f"[control] {line}", file=sys.stderr, flush=True)
@@ -212,7 +235,7 @@ def cmd_control(args) -> int:
                                                     exp.run.lockstep_timeout_s if exp.run.pacing == "lockstep" else 0),
                                tx_queue_full_s=exp.run.tx_queue_full_s,
                                log=log, progress=_progress("[control]") if args.progress else None,
-                               dry_run=dry, would_log=would_log, warn=warn)
+                               dry_run=dry, would_log=would_log, warn=warn, rt=rt)
     except BaseException as exc:  # noqa: BLE001 - recorded in summary.json, re-raised for the exit code
         ended = ended_text(exc)
         raise
@@ -235,7 +258,8 @@ def cmd_control(args) -> int:
                             "frames_logged": log.count, "frame_log": str(log_path) if log_path else None,
                             "dry_run": dry, "would_command_frames": would_log.count if dry else 0,
                             "would_command_log": str(would_path) if would_path else None,
-                            "deadline_misses": None})
+                            "deadline_misses": None, "realtime": rt_got,
+                            "wall_s": time.monotonic() - wall0, "cpu_s": _cpu_s() - cpu0})
             res = core.results()
             write_results(out, res, summary)
             if len(res["t"]) and not args.no_plot:
@@ -307,6 +331,16 @@ def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=Non
         rig = json.loads(rig_json.read_text())
         summary["rig"] = rig
         summary["deadline_misses"] = rig.get("missed_command_periods")
+    timing_file = out / "rig_timing.npz"
+    if timing_file.exists() and (out / "results.npz").exists():
+        from hil.timing import plot_timing, timing_summary
+        import numpy as np
+        rig_t = dict(np.load(timing_file))
+        ctrl = dict(np.load(out / "results.npz"))
+        summary["timing"] = timing_summary(rig_t, ctrl, exp.run.period_s, exp.run.pacing)
+        if plots:
+            plot_timing(out / "timing.png", rig_t, ctrl, exp.run.period_s,
+                        f"{exp.name} / {exp.law}: timing ({exp.run.pacing}, {describe(bus_cfg)})")
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
     return summary
 

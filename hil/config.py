@@ -30,7 +30,6 @@ import yaml
 
 from controllers.base import REGISTRY, ControllerModel
 from drivers.channels import Amplifier, Encoder, LoadCell
-from hil.realtime import RealtimeSettings
 from models.trajectory import Trajectory, trajectory_from_dict
 from models.validate import ConfigError, as_float, as_vector, no_extra_keys, require
 
@@ -70,6 +69,47 @@ def load_yaml(path: Path) -> dict:
 
 
 @dataclass
+class RealtimeSettings:
+    """run.realtime: what drivers/realtime.py asks the kernel for (pacing: realtime only)."""
+
+    mode: str = "tuned"            # tuned | plain
+    priority: int = 50             # SCHED_FIFO priority (1..99); 0: leave the scheduler alone
+    cpu: int | None = None         # pin to this CPU (None: leave the affinity)
+    lock_memory: bool = True
+    timer_slack_ns: int = 1000
+    spin_s: float = 200e-6         # spin this long before each deadline
+    gc_freeze: bool = True
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "run.realtime") -> "RealtimeSettings":
+        no_extra_keys(d, set(cls.__dataclass_fields__), where)
+        out = cls()
+        if "mode" in d:
+            if d["mode"] not in ("tuned", "plain"):
+                raise ConfigError(f"{where}.mode: expected tuned or plain, got {d['mode']!r}")
+            out.mode = d["mode"]
+        if "priority" in d:
+            out.priority = int(as_float(d["priority"], f"{where}.priority", nonneg=True))
+            if out.priority > 99:
+                raise ConfigError(f"{where}.priority: SCHED_FIFO priorities are 1..99, got {out.priority}")
+        if d.get("cpu") is not None:
+            out.cpu = int(as_float(d["cpu"], f"{where}.cpu", nonneg=True))
+        for key in ("lock_memory", "gc_freeze"):
+            if key in d:
+                if not isinstance(d[key], bool):
+                    raise ConfigError(f"{where}.{key}: expected true or false")
+                setattr(out, key, d[key])
+        if "timer_slack_ns" in d:
+            out.timer_slack_ns = int(as_float(d["timer_slack_ns"], f"{where}.timer_slack_ns", positive=True))
+        if "spin_s" in d:
+            out.spin_s = as_float(d["spin_s"], f"{where}.spin_s", nonneg=True)
+            if out.spin_s > 0.01:
+                raise ConfigError(f"{where}.spin_s: {out.spin_s} s of spinning per period is not a spin")
+        return out
+
+
+
+@dataclass
 class RunSettings:
     duration_s: float = 20.0
     period_s: float = 0.001
@@ -82,7 +122,7 @@ class RunSettings:
     # how long a node retries a frame the kernel refuses with ENOBUFS (transmit queue
     # full) before it stops with an error; a healthy 1 Mbit/s bus drains a frame in ~0.13 ms
     tx_queue_full_s: float = 0.1
-    # real-time pacing of both nodes (hil/realtime.py); only used with pacing: realtime
+    # real-time pacing of both nodes (drivers/realtime.py); only used with pacing: realtime
     realtime: RealtimeSettings = field(default_factory=RealtimeSettings)
 
     @classmethod

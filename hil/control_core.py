@@ -36,6 +36,9 @@ class TendonControllerCore:
         self.rec: dict[str, list] = {k: [] for k in
                                      ("t", "q", "q_d", "e", "theta", "tension", "tau", "tau_requested")}
         self.compute_s: list[float] = []
+        # filled by the bus node only (time.monotonic() per answered period, hil/timing.py)
+        self.t_sensor_rx: list[float] = []
+        self.t_command_tx: list[float] = []
 
     @property
     def rig_done(self) -> bool:
@@ -110,6 +113,8 @@ class TendonControllerCore:
                   "tension": (0, m), "tau": (0, m), "tau_requested": (0, m)}
         out = {k: (np.array(v) if v else np.zeros(shapes[k])) for k, v in self.rec.items()}
         out["compute_s"] = np.array(self.compute_s)
+        out["t_sensor_rx"] = np.array(self.t_sensor_rx)
+        out["t_command_tx"] = np.array(self.t_command_tx)
         return out
 
     def summary(self) -> dict:

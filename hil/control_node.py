@@ -8,6 +8,7 @@ from pathlib import Path
 import can
 
 from drivers.canio import TxQueueFull, count_error_frame, is_bus_off, send_frame
+from drivers.realtime import after_warmup
 from hil.control_core import TendonControllerCore
 from models.validate import ConfigError
 
@@ -45,7 +46,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
                    startup_timeout_s: float = 30.0, sensor_timeout_s: float = 2.0,
                    tx_queue_full_s: float = 0.1, log: FrameLog | None = None, progress=None,
                    stop=lambda: False, dry_run: bool = False, would_log: FrameLog | None = None,
-                   warn=None) -> str:
+                   warn=None, rt=None) -> str:
     """Returns how the run ended: 'done' (rig reported DONE), 'duration' or 'stopped'.
 
     dry_run: decode the sensor frames and run the law as usual, but never send a command
@@ -53,7 +54,13 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     says DRYRUN, and the command frames the law produced go to `would_log` instead of the
     bus. Transport counters (ENOBUFS retries, error frames by class) are kept in
     core.transport; a bus-off error frame or a transmit queue that stays full for
-    `tx_queue_full_s` ends the run with ControlNodeError."""
+    `tx_queue_full_s` ends the run with ControlNodeError.
+
+    Timing: for every answered period the node stamps (time.monotonic()) when the frame
+    completing the sensor set came out of recv() and when the last command frame was sent
+    (core.t_sensor_rx, core.t_command_tx; hil/timing.py). With `rt` (real-time pacing,
+    mode tuned) the heap is frozen after 100 answered periods (drivers/realtime.py); the
+    receive is python-can's own blocking recv() in this thread (no Notifier thread hop)."""
     log = log or FrameLog(None)
     would_log = would_log or FrameLog(None)
     counts = core.transport
@@ -65,7 +72,14 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
             raise ControlNodeError(f"bus send failed: {exc}") from None
         msg.timestamp = time.time()
         msg.is_rx = False
-        log(msg)
+        deferred.append(msg)
+
+    deferred: list = []           # frames of this turn, written after the commands are out
+
+    def flush_log():
+        for m in deferred:
+            log(m)
+        deferred.clear()
 
     def announce():                               # amplifier enable (or not) + heartbeat
         send(core.enable_frame(not dry_run))
@@ -82,60 +96,70 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     total = int(round(duration_s / core.T))
     last_k = -1
     own_ids = core.codec.frames.ids_sent_by("CTRL")
-    while True:
-        if stop():
-            return "stopped"
-        now = time.monotonic()
-        if not started:
-            if now > start_deadline:
-                raise ControlNodeError(f"no sensor frames from the rig within {startup_timeout_s:g} s")
-            if now >= next_ready:                 # a rig may join late: repeat both
-                announce()
-                next_ready = now + 0.01
-            timeout = 0.01
-        else:
-            timeout = sensor_timeout_s - (now - last_rx)
-            if timeout <= 0:
-                raise ControlNodeError(f"sensor frames stopped: none for {sensor_timeout_s:g} s "
-                                       f"(rig gone or bus down)")
-        try:
-            msg = bus.recv(timeout=timeout)
-        except can.CanError as exc:
-            raise ControlNodeError(f"bus receive failed: {exc}") from None
-        if msg is None:
-            continue
-        if msg.is_error_frame:
-            log(msg)
-            names = count_error_frame(msg, counts, warn)
-            if is_bus_off(names):
-                raise ControlNodeError(f"bus off (error frame id 0x{msg.arbitration_id:08X}): "
-                                       f"this node can no longer send")
-            continue
-        if msg.arbitration_id in own_ids:
-            # our own frame echoed back (udp_multicast loops back) or a foreign node
-            # sending with our ids: not logged twice, counted
-            core.own_id_received += 1
-            continue
-        last_rx = time.monotonic()
-        log(msg)
-        replies = core.handle(msg)
-        for r in replies:
-            if dry_run:
-                r.timestamp = time.time()
-                would_log(r)
+    frozen = False
+    try:
+        while True:
+            if stop():
+                return "stopped"
+            now = time.monotonic()
+            if not started:
+                if now > start_deadline:
+                    raise ControlNodeError(f"no sensor frames from the rig within {startup_timeout_s:g} s")
+                if now >= next_ready:                 # a rig may join late: repeat both
+                    announce()
+                    next_ready = now + 0.01
+                timeout = 0.01
             else:
-                send(r)
-        if replies:
-            started = True
-            k = core.k
-            if k // status_every != last_k // status_every:
-                send(core.status_frame(run_state))
-            if k // enable_every != last_k // enable_every and k > 0:
-                send(core.enable_frame(not dry_run))
-            if progress is not None and k // 1000 != last_k // 1000:
-                progress(k, total)
-            last_k = k
-        if core.rig_done:
-            return "done"
-        if started and core.k is not None and core.k + 1 >= total + 1000:
-            return "duration"
+                timeout = sensor_timeout_s - (now - last_rx)
+                if timeout <= 0:
+                    raise ControlNodeError(f"sensor frames stopped: none for {sensor_timeout_s:g} s "
+                                           f"(rig gone or bus down)")
+            try:
+                msg = bus.recv(timeout=timeout)
+            except can.CanError as exc:
+                raise ControlNodeError(f"bus receive failed: {exc}") from None
+            if msg is None:
+                continue
+            if msg.is_error_frame:
+                deferred.append(msg)
+                names = count_error_frame(msg, counts, warn)
+                if is_bus_off(names):
+                    raise ControlNodeError(f"bus off (error frame id 0x{msg.arbitration_id:08X}): "
+                                           f"this node can no longer send")
+                continue
+            if msg.arbitration_id in own_ids:
+                # our own frame echoed back (udp_multicast loops back) or a foreign node
+                # sending with our ids: not logged twice, counted
+                core.own_id_received += 1
+                continue
+            t_rx = last_rx = time.monotonic()
+            deferred.append(msg)                      # logged in bus order, after the answer is out
+            replies = core.handle(msg)
+            for r in replies:
+                if dry_run:
+                    r.timestamp = time.time()
+                    would_log(r)
+                else:
+                    send(r)
+            if replies:
+                core.t_sensor_rx.append(t_rx)
+                core.t_command_tx.append(time.monotonic())
+            flush_log()
+            if replies:
+                started = True
+                k = core.k
+                if rt is not None and k >= 100 and not frozen:
+                    frozen = after_warmup(rt) or True
+                if k // status_every != last_k // status_every:
+                    send(core.status_frame(run_state))
+                if k // enable_every != last_k // enable_every and k > 0:
+                    send(core.enable_frame(not dry_run))
+                if progress is not None and k // 1000 != last_k // 1000:
+                    progress(k, total)
+                last_k = k
+            if core.rig_done:
+                return "done"
+            if started and core.k is not None and core.k + 1 >= total + 1000:
+                return "duration"
+    finally:
+        flush_log()                           # nothing sent is lost from the log

@@ -6,6 +6,8 @@ all on CLOCK_MONOTONIC:
   start         when the rig began the period (after integrating the last one)
   sensor_sent   when the period's last sensor frame left
   command_recv  when the command set answering period k was complete (NaN: none in time)
+  overruns      how often the rig's own work overran a whole period and the schedule was
+                re-anchored at "now" (no burst of catch-up periods)
 Controller node (OUT/results.npz, `t_sensor_rx`, `t_command_tx`, `compute_s`):
   t_sensor_rx   when the frame completing period k's sensor set came out of recv()
   t_command_tx  when the period's last command frame was handed to the bus
@@ -71,6 +73,7 @@ def timing_summary(rig: dict, ctrl: dict, period_s: float, pacing: str) -> dict:
            "deadline_miss_rate": float(missed.mean()) if len(missed) else None,
            "deadline_misses": int(missed.sum()),
            "late_period_starts": int(late.sum()),
+           "rig_overruns": int(rig.get("overruns", 0)),
            "note": "us; percentiles over the periods after the first skipped_start_periods; a deadline "
                    "miss is a period whose command set was not complete at the rig before the next "
                    "period began"}

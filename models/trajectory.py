@@ -96,9 +96,19 @@ class Trajectory:
         self.n = len(links)
 
     def eval(self, t, order: int = 2) -> np.ndarray:
-        """Array of shape (order+1, n): row k is d^k q_d / dt^k."""
+        """Array of shape (order+1, n): row k is d^k q_d / dt^k.
+
+        The last real evaluation is remembered: a second call at the same t with the same
+        or a lower order (the controller core records q_d(t) right after the law asked for
+        q_d .. q_d^(4) at t) returns a copy of its rows instead of evaluating again."""
         if isinstance(t, (float, int)):
-            return self._eval_real(float(t), order)
+            t = float(t)
+            last = self.__dict__.get("_last")
+            if last is not None and last[0] == t and last[1] >= order:
+                return last[2][:order + 1].copy()
+            out = self._eval_real(t, order)
+            self._last = (t, order, out.copy())
+            return out
         return np.stack([lk.derivatives(t, order) for lk in self.links], axis=1)
 
     def _tables(self, order: int):

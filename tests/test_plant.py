@@ -67,3 +67,20 @@ def test_all_three_rigs_load():
         exp = load_experiment(ROOT / "configs" / f"{name}.yaml")
         p = exp.rig_params()
         assert (p.n, p.m) == (exp.model.n, exp.model.m)
+
+
+@pytest.mark.parametrize("cfg", ["tendon-2link-4motor", "tendon-1link-2tendon", "tendon-2link-6tendon"])
+def test_float_path_equals_numpy_path(cfg):
+    """TendonPlant.step (the float-by-float _ScalarDynamics of the two thesis link models)
+    against step_reference (numpy deriv): the same equations, equal to rounding."""
+    p = load_experiment(ROOT / "configs" / f"{cfg}.yaml").rig_params()
+    a, b = TendonPlant(p), TendonPlant(p)
+    assert a._fast is not None
+    rng = np.random.default_rng(5)
+    for _ in range(400):
+        tau = 0.1 + 0.08 * rng.standard_normal(p.m)
+        a.step(tau, 0.001)
+        b.step_reference(tau, 0.001)
+    assert np.max(np.abs(b.x)) > 1e-3                       # something moved
+    np.testing.assert_allclose(a.x, b.x, rtol=1e-9, atol=1e-12)
+    assert np.all(a._fast.deriv(b.x.tolist(), list(tau)) == pytest.approx(b.deriv(b.x, tau), rel=1e-12, abs=1e-9))

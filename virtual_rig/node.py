@@ -13,8 +13,10 @@ import sys
 import time
 
 import can
+import numpy as np
 
 from drivers.canio import TxQueueFull, count_error_frame, is_bus_off, send_frame
+from drivers.realtime import after_warmup, sleep_until, wait_until
 from virtual_rig.tendon_rig import TendonRigCore
 
 
@@ -79,19 +81,61 @@ def wait_for_controller(link: RigLink, timeout_s: float) -> None:
             core.handle(msg)
 
 
+class RigTiming:
+    """Per-period stamps of the rig node on time.monotonic() (hil/timing.py says what each is).
+    Preallocated: no allocation per period."""
+
+    def __init__(self, n_periods: int):
+        self.deadline = np.full(n_periods, np.nan)
+        self.start = np.full(n_periods, np.nan)
+        self.sensor_sent = np.full(n_periods, np.nan)
+        self.command_recv = np.full(n_periods, np.nan)
+        self.overruns = 0                 # periods after which the schedule was re-anchored
+
+    def arrays(self, periods: int) -> dict:
+        out = {k: getattr(self, k)[:periods] for k in ("deadline", "start", "sensor_sent", "command_recv")}
+        out["overruns"] = np.array(self.overruns)
+        return out
+
+
 def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: bool,
             lockstep_timeout_s: float = 10.0, startup_timeout_s: float = 30.0,
-            progress=None, on_frame=None, stop=lambda: False, tx_queue_full_s: float = 0.1) -> None:
+            progress=None, on_frame=None, stop=lambda: False, tx_queue_full_s: float = 0.1,
+            rt=None, timing: RigTiming | None = None) -> None:
+    """lock-step or real-time loop (module docstring). Real-time with rt.mode 'tuned':
+    absolute deadlines t_0 + k T, the wait sleep-then-spin (drivers/realtime.py), gc frozen
+    after 100 periods; 'plain' (or no rt): time.sleep to each deadline, then the frames
+    that arrived meanwhile, nothing else."""
     link = RigLink(bus, core, on_frame, tx_queue_full_s)
     wait_for_controller(link, startup_timeout_s)
     status_every = max(1, int(round(0.01 / core.T)))
     T = core.T
-    next_deadline = time.monotonic() + T
+    timing = timing if timing is not None else RigTiming(n_periods)
+    tuned = rt is not None and rt.mode == "tuned" and not lockstep
+    spin = rt.spin_s if tuned else 0.0
+    k = 0
+
+    def poll(timeout):
+        msg = link.recv(timeout)
+        if msg is not None and core.handle(msg):
+            timing.command_recv[k] = time.monotonic()
+        return msg
+
+    t0 = time.monotonic()
     for k in range(n_periods):
         if stop():
             break
+        now = time.monotonic()
+        if not lockstep and now > t0 + (k + 1) * T:
+            # a whole period late (the rig's own work overran): start again from now rather
+            # than firing a burst of periods to catch up; counted
+            timing.overruns += 1
+            t0 = now - k * T
+        timing.deadline[k] = t0 + k * T
+        timing.start[k] = now
         for frame in core.sensor_frames():
             link.send(frame)
+        timing.sensor_sent[k] = time.monotonic()
         if k % status_every == 0:
             link.send(core.status_frame("RUNNING"))
         if lockstep:
@@ -102,17 +146,15 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
                     raise RigNodeError(f"lock-step: no command for period {k} within "
                                        f"{lockstep_timeout_s:g} s (controller gone?)")
                 if core.handle(msg):
+                    timing.command_recv[k] = time.monotonic()
                     break
+        elif tuned:
+            wait_until(t0 + (k + 1) * T, poll, spin)
         else:
-            while True:
-                remaining = next_deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                msg = link.recv(remaining)
-                if msg is not None:
-                    core.handle(msg)
-            next_deadline += T
+            sleep_until(t0 + (k + 1) * T, poll)
         core.advance()
+        if tuned and k == 100:
+            after_warmup(rt)
         if progress is not None and k % 1000 == 0:
             progress(k, n_periods)
     for _ in range(3):

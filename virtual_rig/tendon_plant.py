@@ -148,6 +148,7 @@ class TendonPlant:
         self._fd = p.link_model.friction(p.phi)
         self._has_coulomb = bool(np.any(p.coulomb))
         self.x = self.initial_state()
+        self._fast = _ScalarDynamics(p) if p.link_model.name in _ScalarDynamics.MODELS else None
 
     def initial_state(self) -> np.ndarray:
         x = np.zeros(2 * self.n + 2 * self.m)
@@ -201,7 +202,16 @@ class TendonPlant:
         return out
 
     def step(self, tau, period_s: float) -> None:
-        """Advance self.x by one period with tau held constant (zero-order hold)."""
+        """Advance self.x by one period with tau held constant (zero-order hold). The two
+        link models of the thesis take the float-by-float path (`_ScalarDynamics`, the same
+        equations and RK4 without numpy's per-call cost on 12-element arrays); others, and
+        `step_reference`, the numpy path of `deriv`."""
+        if self._fast is not None:
+            self.x = np.array(self._fast.rk4(self.x.tolist(), [float(v) for v in tau], period_s))
+            return
+        self.step_reference(tau, period_s)
+
+    def step_reference(self, tau, period_s: float) -> None:
         h = period_s / self.p.substeps
         x = self.x
         for _ in range(self.p.substeps):
@@ -217,3 +227,86 @@ class TendonPlant:
         q = self.p.q0 if q is None else q
         l = tendon_elongation(bias_tension, self.p.s2, self.p.s3)
         return (l - self.p.jj @ q - self.p.l0) / self.p.r_a
+
+
+class _ScalarDynamics:
+    """deriv() and RK4 of TendonPlant in Python floats for one_link / planar_two_link.
+
+    Same equations as TendonPlant.deriv ((1.2)-(1.4), (4.1)-(4.3), (5.1), tendon damping,
+    smoothed Coulomb friction); for a 12-element state a float loop costs a fraction of
+    ~40 numpy calls on tiny arrays. tests/test_plant.py holds it equal to the numpy path
+    to rounding and both to solve_ivp."""
+
+    MODELS = ("one_link", "planar_two_link")
+
+    def __init__(self, p: TendonRigParams):
+        self.n, self.m = p.n, p.m
+        self.two = p.link_model.name == "planar_two_link"
+        self.phi = [float(v) for v in p.phi]
+        self.jj = [[float(v) for v in row] for row in p.jj]        # m x n
+        self.ra = [float(v) for v in p.r_a]
+        self.l0 = [float(v) for v in p.l0]
+        self.s2 = [float(v) for v in p.s2]
+        self.s3 = [float(v) for v in p.s3]
+        self.ct = [float(v) for v in p.tendon_damping]
+        self.bm = [float(v) for v in p.b_m]
+        self.tc = [float(v) for v in p.coulomb] if bool(np.any(p.coulomb)) else None
+        self.wc = float(p.coulomb_speed)
+        self.jm = [float(v) for v in p.j_m]
+        self.substeps = int(p.substeps)
+
+    def deriv(self, x, tau):
+        import math
+        n, m = self.n, self.m
+        jj, ra, l0 = self.jj, self.ra, self.l0
+        q, qd = x[:n], x[n:2 * n]
+        th, thd = x[2 * n:2 * n + m], x[2 * n + m:]
+        f = [0.0] * m
+        for i in range(m):
+            row = jj[i]
+            l = ra[i] * th[i] + l0[i]
+            ld = ra[i] * thd[i]
+            for j in range(n):
+                l += row[j] * q[j]
+                ld += row[j] * qd[j]
+            if l > 0.0:
+                fi = (self.s2[i] + self.s3[i] * l * l) * l + self.ct[i] * ld
+                f[i] = fi if fi > 0.0 else 0.0
+        # link torque of the tendons: -J_j^T f
+        tq = [0.0] * n
+        for i in range(m):
+            row, fi = jj[i], f[i]
+            for j in range(n):
+                tq[j] -= row[j] * fi
+        phi = self.phi
+        if self.two:
+            p1, p2, p3, fd1, fd2 = phi
+            c2, s2 = math.cos(q[1]), math.sin(q[1])
+            r0 = p3 * s2 * qd[1] * qd[0] + p3 * s2 * (qd[0] + qd[1]) * qd[1] - fd1 * qd[0] + tq[0]
+            r1 = -p3 * s2 * qd[0] * qd[0] - fd2 * qd[1] + tq[1]
+            a, b, d = p1 + 2 * p3 * c2, p2 + p3 * c2, p2
+            det = a * d - b * b
+            qdd = [(d * r0 - b * r1) / det, (a * r1 - b * r0) / det]
+        else:
+            qdd = [(-phi[1] * qd[0] + tq[0]) / phi[0]]
+        thdd = [0.0] * m
+        tc, wc = self.tc, self.wc
+        for i in range(m):
+            fric = self.bm[i] * thd[i]
+            if tc is not None:
+                fric += tc[i] * math.tanh(thd[i] / wc)
+            thdd[i] = (tau[i] - fric - ra[i] * f[i]) / self.jm[i]
+        return list(qd) + qdd + list(thd) + thdd
+
+    def rk4(self, x, tau, period_s):
+        h = period_s / self.substeps
+        d = self.deriv
+        size = len(x)
+        rng = range(size)
+        for _ in range(self.substeps):
+            k1 = d(x, tau)
+            k2 = d([x[i] + 0.5 * h * k1[i] for i in rng], tau)
+            k3 = d([x[i] + 0.5 * h * k2[i] for i in rng], tau)
+            k4 = d([x[i] + h * k3[i] for i in rng], tau)
+            x = [x[i] + (h / 6.0) * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in rng]
+        return x

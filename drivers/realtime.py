@@ -1,4 +1,4 @@
-"""Real-time set-up and pacing for the two nodes (issue 7).
+"""Real-time set-up and pacing for the two nodes (issue 7); bus-side timing, like canio.py.
 
 `setup_realtime(rt, who, warn)` asks the kernel for what a real-time loop wants and says in
 one line per refusal what it did not get (the loop still runs):
@@ -19,7 +19,8 @@ then with timeout 0 (a non-blocking receive) until the deadline: the wake-up err
 the blocking wait (tens to hundreds of us) is replaced by the cost of one poll.
 
 `plain` mode is the baseline the benchmark compares with: none of the above, the wait is
-one blocking receive with the remaining time as timeout (what a first loop does).
+`time.sleep` to the deadline and then the frames that arrived meanwhile (`sleep_until`,
+what a first loop does).
 """
 from __future__ import annotations
 
@@ -27,49 +28,9 @@ import ctypes
 import gc
 import os
 import time
-from dataclasses import dataclass
 
 PR_SET_TIMERSLACK = 29
 MCL_CURRENT, MCL_FUTURE = 1, 2
-
-
-@dataclass
-class RealtimeSettings:
-    mode: str = "tuned"            # tuned | plain
-    priority: int = 50             # SCHED_FIFO priority (1..99); 0: leave the scheduler alone
-    cpu: int | None = None         # pin to this CPU (None: leave the affinity)
-    lock_memory: bool = True
-    timer_slack_ns: int = 1000
-    spin_s: float = 200e-6         # spin this long before each deadline
-    gc_freeze: bool = True
-
-    @classmethod
-    def from_dict(cls, d: dict, where: str = "run.realtime") -> "RealtimeSettings":
-        from models.validate import ConfigError, as_float, no_extra_keys
-        no_extra_keys(d, set(cls.__dataclass_fields__), where)
-        out = cls()
-        if "mode" in d:
-            if d["mode"] not in ("tuned", "plain"):
-                raise ConfigError(f"{where}.mode: expected tuned or plain, got {d['mode']!r}")
-            out.mode = d["mode"]
-        if "priority" in d:
-            out.priority = int(as_float(d["priority"], f"{where}.priority", nonneg=True))
-            if out.priority > 99:
-                raise ConfigError(f"{where}.priority: SCHED_FIFO priorities are 1..99, got {out.priority}")
-        if d.get("cpu") is not None:
-            out.cpu = int(as_float(d["cpu"], f"{where}.cpu", nonneg=True))
-        for key in ("lock_memory", "gc_freeze"):
-            if key in d:
-                if not isinstance(d[key], bool):
-                    raise ConfigError(f"{where}.{key}: expected true or false")
-                setattr(out, key, d[key])
-        if "timer_slack_ns" in d:
-            out.timer_slack_ns = int(as_float(d["timer_slack_ns"], f"{where}.timer_slack_ns", positive=True))
-        if "spin_s" in d:
-            out.spin_s = as_float(d["spin_s"], f"{where}.spin_s", nonneg=True)
-            if out.spin_s > 0.01:
-                raise ConfigError(f"{where}.spin_s: {out.spin_s} s of spinning per period is not a spin")
-        return out
 
 
 def _libc():
@@ -79,8 +40,9 @@ def _libc():
         return None
 
 
-def setup_realtime(rt: RealtimeSettings, who: str, warn) -> dict:
-    """Apply what `rt` asks for; returns what was obtained (for summary.json)."""
+def setup_realtime(rt, who: str, warn) -> dict:
+    """Apply what `rt` (hil.config.RealtimeSettings) asks for; returns what was obtained
+    (for summary.json)."""
     got = {"mode": rt.mode, "sched_fifo": False, "priority": 0, "cpu": None, "memory_locked": False,
            "timer_slack_ns": None}
     if rt.mode == "plain":
@@ -113,7 +75,7 @@ def setup_realtime(rt: RealtimeSettings, who: str, warn) -> dict:
     return got
 
 
-def after_warmup(rt: RealtimeSettings) -> bool:
+def after_warmup(rt) -> bool:
     """Called once the loop runs (first periods done): freeze the heap made so far."""
     if rt.mode == "plain" or not rt.gc_freeze:
         return False
@@ -127,7 +89,11 @@ def after_warmup(rt: RealtimeSettings) -> bool:
 
 def wait_until(deadline: float, poll, spin_s: float) -> None:
     """Call poll(timeout) until `deadline` (time.monotonic()): blocking until spin_s before
-    it, then non-blocking. spin_s = 0 is the plain blocking wait."""
+    it, then non-blocking (the tuned wait). Past the deadline already (an overrun), one
+    non-blocking poll still takes what has arrived."""
+    if deadline <= time.monotonic():
+        poll(0.0)
+        return
     while True:
         remaining = deadline - time.monotonic()
         if remaining <= 0:
@@ -136,3 +102,13 @@ def wait_until(deadline: float, poll, spin_s: float) -> None:
             poll(remaining - spin_s)
         else:
             poll(0.0)
+
+
+def sleep_until(deadline: float, poll) -> None:
+    """The plain wait: time.sleep to the deadline, then take what arrived meanwhile
+    (poll(0) until it returns None)."""
+    remaining = deadline - time.monotonic()
+    if remaining > 0:
+        time.sleep(remaining)
+    while poll(0.0) is not None:
+        pass

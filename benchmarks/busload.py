@@ -1,0 +1,43 @@
+"""Bus load per configuration against the CAN physical limit (issue 7).
+
+    python benchmarks/busload.py [--bitrate 1000000]
+
+For every packaged experiment: the frames of its layout at the configured period plus the
+status/enable frames at their DBC cycle times, each at its worst-case bit-stuffed length
+(hil/busload.py: 47 + 8n bits + floor((34 + 8n - 1)/4) stuff bits for an 11-bit id), as a
+share of the bit rate; and the highest control rate the bus would carry at 100 % (the
+physical limit) and at a 60 % planning margin.
+"""
+from __future__ import annotations
+
+import argparse
+
+from hil.busload import tendon_busload
+from hil.config import load_experiment, packaged_configs_dir
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bitrate", type=float, default=1_000_000)
+    args = ap.parse_args()
+    print(f"worst-case bus load at {args.bitrate / 1e6:g} Mbit/s (bit-stuffed frames)")
+    print(f"{'config':<36} {'n':>2} {'m':>2} {'rate':>7} {'frames/s':>9} {'kbit/s':>8} {'load':>7} "
+          f"{'max rate @100%':>15} {'@60%':>7}")
+    for path in sorted(packaged_configs_dir().glob("*.yaml")):
+        exp = load_experiment(path)
+        if exp.raw.get("continuous") is not None:
+            continue
+        rows, load = tendon_busload(exp.model.n, exp.model.m, exp.run.period_s, int(args.bitrate))
+        fps = sum(r[3] for r in rows)
+        bits = sum(r[4] for r in rows)
+        periodic = sum(r[2] for r in rows if abs(r[3] - 1 / exp.run.period_s) < 1e-9)
+        fixed = bits - periodic / exp.run.period_s
+        max100 = (args.bitrate - fixed) / periodic
+        max60 = (0.6 * args.bitrate - fixed) / periodic
+        print(f"{path.stem:<36} {exp.model.n:>2} {exp.model.m:>2} {1 / exp.run.period_s:>6g}H {fps:>9.0f} "
+              f"{bits / 1e3:>8.1f} {100 * load:>6.1f}% {max100:>13.0f}Hz {max60:>6.0f}Hz")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,81 @@
+"""Encode/decode cost per CAN frame and per period (issue 7).
+
+    python benchmarks/codec.py [--config tendon-2link-4motor] [--count 3000]
+
+Per DBC message of the rig's layout: MessageCodec.encode (raw signals -> bytes, E2E CRC)
+and decode (length, CRC check, signals), median and p99 in us; then per period: the rig's
+sensor set (plant tension, noise, counts, codes, frames) and the controller's whole answer
+(decode of the sensor frames, law step, command encode; core.handle), split into the
+E2E CRC (cantools.autosar.end_to_end over crccheck) and the rest. gc left on.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from cantools.autosar.end_to_end import compute_profile2_crc
+from hil.config import load_experiment
+from hil.offline import make_cores
+
+
+def timed(fn, count: int) -> np.ndarray:
+    out = np.empty(count)
+    for i in range(count):
+        t0 = time.perf_counter_ns()
+        fn()
+        out[i] = time.perf_counter_ns() - t0
+    return out / 1000.0
+
+
+def row(name: str, us: np.ndarray) -> str:
+    return f"{name:<34} {np.median(us):>8.1f} {np.percentile(us, 99):>8.1f}"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="tendon-2link-4motor")
+    ap.add_argument("--count", type=int, default=3000)
+    args = ap.parse_args()
+    exp = load_experiment(args.config)
+    rig, ctrl = make_cores(exp, "pid")
+    rig.handle(ctrl.enable_frame(True))
+    fs = ctrl.codec.frames
+    lay = ctrl.codec.layout
+    print(f"frame codecs of {exp.name} ({args.count} calls each; us)")
+    print(f"{'operation':<34} {'median':>8} {'p99':>8}")
+    sample = {f.arbitration_id: f for f in rig.sensor_frames()}
+    for name in lay.sensor_messages + lay.command_messages:
+        codec = fs[name]
+        data = sample[codec.frame_id].data if codec.frame_id in sample else codec.encode({}, 3)
+        dec = codec.decode(bytes(data))
+        vals = {k: v for k, v in dec.values.items() if k not in ("CRC", "Counter")}
+        print(row(f"encode {name}", timed(lambda: codec.encode(vals, 5), args.count)))
+        print(row(f"decode {name}", timed(lambda: codec.decode(bytes(data)), args.count)))
+    crc_us = timed(lambda: compute_profile2_crc(bytes(data), codec.data_id), args.count)
+    print(row("  of which E2E CRC (profile 2)", crc_us))
+    # per period, as the nodes run it
+    frames = []
+    for _ in range(args.count):
+        frames.append(rig.sensor_frames())
+        for f in frames[-1]:
+            for r in ctrl.handle(f):
+                rig.handle(r)
+        rig.advance()
+    print(row("rig: sensor set of one period", timed(rig.sensor_frames, args.count)))
+    _, ctrl2 = make_cores(exp, "pid")
+    it = iter(frames)
+
+    def answer():
+        for f in next(it):
+            ctrl2.handle(f)
+    print(row("controller: one period (pid)", timed(answer, args.count)))
+    n_crc = len(lay.sensor_messages) + len(lay.command_messages)
+    print(f"E2E CRCs per period: {n_crc} (sensor decode + command encode) = "
+          f"{n_crc * np.median(crc_us):.0f} us of the controller's period at the median")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
