@@ -5,8 +5,9 @@
 Per DBC message of the rig's layout: MessageCodec.encode (raw signals -> bytes, E2E CRC)
 and decode (length, CRC check, signals), median and p99 in us; then per period: the rig's
 sensor set (plant tension, noise, counts, codes, frames) and the controller's whole answer
-(decode of the sensor frames, law step, command encode; core.handle), split into the
-E2E CRC (cantools.autosar.end_to_end over crccheck) and the rest. gc left on.
+(decode of the sensor frames, law step, command encode; core.handle); and the E2E CRC
+both ways: cantools.autosar.end_to_end over crccheck (bit by bit) and the 256-entry table
+of crccheck's own results the codecs use (drivers/frames.py Profile2Crc). gc left on.
 """
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ import time
 import numpy as np
 
 from cantools.autosar.end_to_end import compute_profile2_crc
+from drivers.frames import PROFILE2_CRC
 from hil.config import load_experiment
 from hil.offline import make_cores
 
@@ -53,8 +55,10 @@ def main() -> int:
         vals = {k: v for k, v in dec.values.items() if k not in ("CRC", "Counter")}
         print(row(f"encode {name}", timed(lambda: codec.encode(vals, 5), args.count)))
         print(row(f"decode {name}", timed(lambda: codec.decode(bytes(data)), args.count)))
-    crc_us = timed(lambda: compute_profile2_crc(bytes(data), codec.data_id), args.count)
-    print(row("  of which E2E CRC (profile 2)", crc_us))
+    lib_us = timed(lambda: compute_profile2_crc(bytes(data), codec.data_id), args.count)
+    crc_us = timed(lambda: PROFILE2_CRC(bytes(data), codec.data_id), args.count)
+    print(row("E2E CRC, cantools/crccheck", lib_us))
+    print(row("E2E CRC, table of crccheck (used)", crc_us))
     # per period, as the nodes run it
     frames = []
     for _ in range(args.count):

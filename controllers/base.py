@@ -7,6 +7,7 @@ the discretisation its `step` uses.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,8 +120,16 @@ class ControllerModel:
     def bias_terms(self, f: np.ndarray):
         """lambda(f) of add_bias and the softmax weights s of its smooth maximum over
         x = [f_b, (f_min - f)/n_b] (d lambda/d x = s). Complex-step safe."""
-        x = np.concatenate(([self.bias_tension_n], (self.min_tension_n - f) / self.null_vector))
         w = self.bias_smoothing_n
+        if isinstance(f, np.ndarray) and f.dtype == np.float64:
+            # real input (every sampled step): the same sums in floats, no numpy overhead
+            x = [self.bias_tension_n] + [(self.min_tension_n - fi) / ni
+                                         for fi, ni in zip(f.tolist(), self.null_vector.tolist())]
+            mx = max(x)
+            z = [math.exp((xi - mx) / w) for xi in x]
+            zs = math.fsum(z)
+            return mx + w * math.log(zs), np.array(z) / zs
+        x = np.concatenate(([self.bias_tension_n], (self.min_tension_n - f) / self.null_vector))
         z = np.exp((x - x.real.max()) / w)   # shift by a real constant: complex-step safe
         zs = np.sum(z)
         return x.real.max() + w * np.log(zs), z / zs

@@ -7,7 +7,12 @@ decode per frame only pack/unpack bits.
 
 Every periodic frame carries an AUTOSAR E2E profile 2 header (CRC in byte 0 over
 bytes 1.. plus the message's E2EDataId attribute, alive counter in the low nibble
-of byte 1); the CRC is computed with cantools.autosar.end_to_end.
+of byte 1); the CRC is AUTOSAR's CRC-8 (poly 0x2F) of cantools.autosar.end_to_end /
+crccheck. crccheck computes it bit by bit (~30 us per frame here, a quarter of a
+controller period's codec work), so `Profile2Crc` takes the library's own single-byte
+results as a 256-entry table once and steps through a frame a byte per lookup; it checks
+itself against cantools' `compute_profile2_crc` on load and falls back to it on any
+mismatch (tests/test_codecs.py holds the two equal on random payloads of every message).
 """
 from __future__ import annotations
 
@@ -17,7 +22,35 @@ from importlib import resources
 from pathlib import Path
 
 import cantools
-from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
+import crccheck
+from cantools.autosar.end_to_end import compute_profile2_crc
+
+
+class Profile2Crc:
+    """E2E profile 2 CRC of a payload (byte 0 excluded) with a data id appended."""
+
+    def __init__(self):
+        lib = crccheck.crc.Crc8Autosar
+        init, xorout = lib._initvalue, lib._xor_output
+        # table[i]: the register after one byte i from register 0, from the library itself
+        self.table = bytes(lib.calc(bytes([i]), initvalue=0) ^ xorout for i in range(256))
+        self.init, self.xorout = init, xorout
+        self.fast = all(self.compute(bytes(p), d) == compute_profile2_crc(bytes(p), d)
+                        for p, d in (([0, 1, 2, 3, 4, 5, 6, 7], 0x11), ([255] * 8, 0xFE), ([0x5A, 0xA5], 0),
+                                     (list(range(40, 48)), 0x80)))
+
+    def compute(self, payload: bytes, data_id: int) -> int:
+        t = self.table
+        crc = self.init
+        for b in payload[1:]:
+            crc = t[crc ^ b]
+        return t[crc ^ data_id] ^ self.xorout
+
+    def __call__(self, payload: bytes, data_id: int) -> int:
+        return self.compute(payload, data_id) if self.fast else compute_profile2_crc(payload, data_id)
+
+
+PROFILE2_CRC = Profile2Crc()
 
 
 def dbc_path(name: str) -> Path:
@@ -64,13 +97,13 @@ class MessageCodec:
             full["Counter"] = counter & 0xF
         data = bytearray(self.msg.encode(full, scaling=False, strict=False, padding=False))
         if self.e2e:
-            data = apply_profile2_crc(data, self.data_id)
+            data[0] = PROFILE2_CRC(data, self.data_id)
         return bytes(data)
 
     def decode(self, data: bytes) -> Decoded:
         if len(data) != self.length:
             return Decoded(self.name, "dlc", -1, {})
-        if self.e2e and not check_profile2_crc(bytearray(data), self.data_id):
+        if self.e2e and data[0] != PROFILE2_CRC(data, self.data_id):
             return Decoded(self.name, "crc", data[1] & 0xF, {})
         vals = self.msg.decode(data, decode_choices=False, scaling=False)
         return Decoded(self.name, "ok", int(vals.get("Counter", 0)), vals)

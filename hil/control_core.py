@@ -92,8 +92,8 @@ class TendonControllerCore:
         r["theta"].append(theta)
         r["tension"].append(tension)
         # torque the amplifier will really produce: the set-point code's current
-        r["tau"].append(np.array([self.codec.amp.current(self.codec.amp.code(c))[0] for c in currents])
-                        * self.codec.amp.kt_nm_per_a)
+        amp = self.codec.amp
+        r["tau"].append(np.array([amp.current(amp.code(c))[0] * amp.kt_nm_per_a for c in currents]))
         r["tau_requested"].append(tau_req)
         return frames
 

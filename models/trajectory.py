@@ -22,6 +22,7 @@ The functions accept complex `t`, so complex-step differentiation can check them
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from math import comb
@@ -106,7 +107,7 @@ class Trajectory:
             last = self.__dict__.get("_last")
             if last is not None and last[0] == t and last[1] >= order:
                 return last[2][:order + 1].copy()
-            out = self._eval_real(t, order)
+            out = self._eval_position(t) if order == 0 else self._eval_floats(t, order)
             self._last = (t, order, out.copy())
             return out
         return np.stack([lk.derivatives(t, order) for lk in self.links], axis=1)
@@ -135,6 +136,42 @@ class Trajectory:
                             np.array([lk.phase_rad for lk in self.links]),
                             np.array([lk.offset_rad for lk in self.links]))
         return cache[order]
+
+    def _eval_position(self, t: float) -> np.ndarray:
+        """q_d(t) alone (order 0) in floats: what PID-type laws and the recorder ask for."""
+        out = np.empty((1, self.n))
+        for i, lk in enumerate(self.links):
+            ramp = 1.0 - math.exp(-lk.ramp_a * t ** lk.ramp_power)
+            out[0, i] = lk.amplitude_rad * math.sin(lk.omega_rad_s * t + lk.phase_rad) * ramp + lk.offset_rad
+        return out
+
+    def _eval_floats(self, t: float, order: int) -> np.ndarray:
+        """_eval_real in Python floats (the same Leibniz sum, P_k by Horner): for 1-2 links
+        and order <= 4 a float loop costs a fraction of the einsum's fixed overhead."""
+        out = np.empty((order + 1, self.n))
+        binom = _BINOM
+        for i, lk in enumerate(self.links):
+            polys = _ramp_polys(lk.ramp_a, lk.ramp_power, order)
+            e = math.exp(-lk.ramp_a * t ** lk.ramp_power)
+            h = [1.0 - e]
+            for k in range(1, order + 1):
+                acc = 0.0
+                for c in reversed(polys[k].tolist()):
+                    acc = acc * t + c
+                h.append(-e * acc)
+            arg = lk.omega_rad_s * t + lk.phase_rad
+            sn, cs = math.sin(arg), math.cos(arg)
+            cyc = (sn, cs, -sn, -cs)
+            amp, w = lk.amplitude_rad, lk.omega_rad_s
+            g = [amp * w ** j * cyc[j % 4] for j in range(order + 1)]
+            for k in range(order + 1):
+                row = binom[k]
+                acc = 0.0
+                for j in range(k + 1):
+                    acc += row[j] * g[j] * h[k - j]
+                out[k, i] = acc
+            out[0, i] += lk.offset_rad
+        return out
 
     def _eval_real(self, t: float, order: int) -> np.ndarray:
         coef, deg, w, wpow, lei, a, p, phase, off = self._tables(order)

@@ -111,3 +111,22 @@ def test_sensor_set_assembly_through_frames():
     np.testing.assert_allclose(thm, th, atol=2 * math.pi / 20000)
     np.testing.assert_allclose(fm, f, atol=0.003)
     assert not sat.any()
+
+
+def test_table_crc_equals_cantools_profile2_on_random_payloads():
+    """drivers.frames.Profile2Crc (a byte-wise table of crccheck's own CRC-8 AUTOSAR) gives
+    cantools' compute_profile2_crc for every message's data id and random payloads."""
+    import random
+
+    from cantools.autosar.end_to_end import compute_profile2_crc
+    from drivers.frames import PROFILE2_CRC, FrameSet
+
+    assert PROFILE2_CRC.fast
+    rnd = random.Random(7)
+    fs = FrameSet("tendon_rig")
+    ids = sorted({c.data_id for c in fs.by_name.values() if c.data_id is not None})
+    assert len(ids) >= 8
+    for data_id in ids + list(range(0, 256, 17)):
+        for length in (2, 3, 5, 8):
+            payload = bytes(rnd.randrange(256) for _ in range(length))
+            assert PROFILE2_CRC(payload, data_id) == compute_profile2_crc(payload, data_id)

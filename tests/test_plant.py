@@ -84,3 +84,11 @@ def test_float_path_equals_numpy_path(cfg):
     assert np.max(np.abs(b.x)) > 1e-3                       # something moved
     np.testing.assert_allclose(a.x, b.x, rtol=1e-9, atol=1e-12)
     assert np.all(a._fast.deriv(b.x.tolist(), list(tau)) == pytest.approx(b.deriv(b.x, tau), rel=1e-12, abs=1e-9))
+
+
+def test_float_tension_equals_numpy_tension(params):
+    plant = TendonPlant(params)
+    rng = np.random.default_rng(2)
+    for _ in range(300):
+        x = plant.initial_state() + rng.normal(0, 0.02, plant.initial_state().shape)
+        np.testing.assert_allclose(plant.tension(x), plant.tension_reference(x), rtol=1e-12, atol=1e-12)

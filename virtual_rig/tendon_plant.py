@@ -147,8 +147,8 @@ class TendonPlant:
         self.jjt = p.jj.T.copy()
         self._fd = p.link_model.friction(p.phi)
         self._has_coulomb = bool(np.any(p.coulomb))
-        self.x = self.initial_state()
         self._fast = _ScalarDynamics(p) if p.link_model.name in _ScalarDynamics.MODELS else None
+        self.x = self.initial_state()
 
     def initial_state(self) -> np.ndarray:
         x = np.zeros(2 * self.n + 2 * self.m)
@@ -164,6 +164,11 @@ class TendonPlant:
         return self.p.jj @ q + self.p.r_a * th + self.p.l0
 
     def tension(self, x) -> np.ndarray:
+        if self._fast is not None:
+            return np.array(self._fast.tension(x.tolist()))
+        return self.tension_reference(x)
+
+    def tension_reference(self, x) -> np.ndarray:
         n, m = self.n, self.m
         p = self.p
         l = p.jj @ x[:n] + p.r_a * x[2 * n:2 * n + m] + p.l0
@@ -178,7 +183,7 @@ class TendonPlant:
         n, m = self.n, self.m
         q, qd = x[:n], x[n:2 * n]
         thd = x[2 * n + m:]
-        f = self.tension(x)
+        f = self.tension_reference(x)
         lm = p.link_model
         rhs = -lm.coriolis_times_qd(p.phi, q, qd) - self._fd * qd - self.jjt @ f
         mm = lm.mass_matrix(p.phi, q)
@@ -255,8 +260,8 @@ class _ScalarDynamics:
         self.jm = [float(v) for v in p.j_m]
         self.substeps = int(p.substeps)
 
-    def deriv(self, x, tau):
-        import math
+    def tension(self, x) -> list:
+        """f of TendonPlant.tension, x a list."""
         n, m = self.n, self.m
         jj, ra, l0 = self.jj, self.ra, self.l0
         q, qd = x[:n], x[n:2 * n]
@@ -264,14 +269,27 @@ class _ScalarDynamics:
         f = [0.0] * m
         for i in range(m):
             row = jj[i]
-            l = ra[i] * th[i] + l0[i]
-            ld = ra[i] * thd[i]
-            for j in range(n):
-                l += row[j] * q[j]
-                ld += row[j] * qd[j]
+            # J_j q + R_a theta + l_0 in the numpy path's order; numpy's matmul may still
+            # round differently in the last bit (tests hold the two within 1e-12)
+            jq = row[0] * q[0]
+            jqd = row[0] * qd[0]
+            for j in range(1, n):
+                jq += row[j] * q[j]
+                jqd += row[j] * qd[j]
+            l = jq + ra[i] * th[i] + l0[i]
+            ld = jqd + ra[i] * thd[i]
             if l > 0.0:
                 fi = (self.s2[i] + self.s3[i] * l * l) * l + self.ct[i] * ld
                 f[i] = fi if fi > 0.0 else 0.0
+        return f
+
+    def deriv(self, x, tau):
+        import math
+        n, m = self.n, self.m
+        jj, ra = self.jj, self.ra
+        qd, thd = x[n:2 * n], x[2 * n + m:]
+        q = x[:n]
+        f = self.tension(x)
         # link torque of the tendons: -J_j^T f
         tq = [0.0] * n
         for i in range(m):
