@@ -88,7 +88,7 @@ def main() -> int:
             rt = s.get("realtime", {})
             print(f"{law:>6} {mode:>6}: deadlines missed {100 * t['deadline_miss_rate']:.3f} % "
                   f"({t['deadline_misses']} of {t['periods'] - t['skipped_start_periods']}); "
-                  f"round trip p50/p99/p99.9/max {fmt(t['round_trip_us'])}; controller recv->send "
+                  f"round trip p50/p99/p99.9/max {fmt(t['round_trip_us'])}; controller recv->answer "
                   f"{fmt(t['controller_us'], ('p50', 'p99'))}, compute {fmt(t['compute_us'], ('p50', 'p99'))}; "
                   f"rig late start p50/p99 {fmt(t['wake_late_us'], ('p50', 'p99'))}; "
                   f"CPU rig {100 * cpu_rig:.0f} %, controller {100 * cpu_ctl:.0f} %; "

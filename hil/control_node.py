@@ -57,8 +57,8 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     `tx_queue_full_s` ends the run with ControlNodeError.
 
     Timing: for every answered period the node stamps (time.monotonic()) when the frame
-    completing the sensor set came out of recv() and when the last command frame was sent
-    (core.t_sensor_rx, core.t_command_tx; hil/timing.py). With `rt` (real-time pacing,
+    completing the sensor set came out of recv() and when the encoded answer was handed
+    to the first send (core.t_sensor_rx, core.t_command_tx; hil/timing.py). With `rt` (real-time pacing,
     mode tuned) the heap is frozen after 100 answered periods (drivers/realtime.py); the
     receive is python-can's own blocking recv() in this thread (no Notifier thread hop)."""
     log = log or FrameLog(None)
@@ -135,6 +135,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
             t_rx = last_rx = time.monotonic()
             deferred.append(msg)                      # logged in bus order, after the answer is out
             replies = core.handle(msg)
+            t_ready = time.monotonic()            # the answer is encoded; sending starts
             for r in replies:
                 if dry_run:
                     r.timestamp = time.time()
@@ -143,7 +144,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
                     send(r)
             if replies:
                 core.t_sensor_rx.append(t_rx)
-                core.t_command_tx.append(time.monotonic())
+                core.t_command_tx.append(t_ready)
             flush_log()
             if replies:
                 started = True

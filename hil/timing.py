@@ -10,7 +10,8 @@ all on CLOCK_MONOTONIC:
                 re-anchored at "now" (no burst of catch-up periods)
 Controller node (OUT/results.npz, `t_sensor_rx`, `t_command_tx`, `compute_s`):
   t_sensor_rx   when the frame completing period k's sensor set came out of recv()
-  t_command_tx  when the period's last command frame was handed to the bus
+  t_command_tx  when the period's encoded command frames were handed to the first send()
+                (so command_transport = the send calls + the bus + the rig's receive)
   compute_s     decode of the completing frame + law step + command encode
 
 CLOCK_MONOTONIC is one clock for every process of a host (network namespaces do not
@@ -56,7 +57,7 @@ def merge(rig: dict, ctrl: dict, period_s: float, skip_s: float = 0.1) -> dict:
     series = {
         "round_trip": rig["command_recv"] - rig["sensor_sent"],     # sensor sent -> command complete (rig)
         "sensor_transport": rx - rig["sensor_sent"],                 # rig send -> controller recv
-        "controller": tx - rx,                                       # recv -> last command sent
+        "controller": tx - rx,                                       # recv -> answer ready to send
         "command_transport": rig["command_recv"] - tx,               # controller send -> rig complete
         "compute": comp,
         "wake_late": rig["start"] - rig["deadline"],                 # rig's period start after its deadline
@@ -89,7 +90,7 @@ def plot_timing(path: Path, rig: dict, ctrl: dict, period_s: float, title: str) 
 
     m = merge(rig, ctrl, period_s)
     s, skip = m["series"], m["skip"]
-    keys = [("round_trip", "sensor sent -> command complete (rig)"), ("controller", "controller: recv -> send"),
+    keys = [("round_trip", "sensor sent -> command complete (rig)"), ("controller", "controller: recv -> answer ready"),
             ("compute", "law compute"), ("wake_late", "rig period start after deadline")]
     fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.4))
     for ax, (key, label) in zip(axes, keys):

@@ -1,0 +1,144 @@
+"""Issue 7 behaviour (never wall-clock speed): the real-time settings are validated, a refused
+real-time request gives one line and the node still runs, the waits honour their deadline
+and read what arrived, the timing record of a real-time run lands in summary.json and
+timing.png, and the merge of the two nodes' stamps computes what it says."""
+import json
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from drivers.realtime import sleep_until, wait_until
+from hil.bus import MULTICAST_BUS
+from hil.config import RealtimeSettings, load_experiment
+from hil.timing import merge, timing_summary
+from models.validate import ConfigError
+
+from conftest import CONFIG, ROOT
+from test_integration import _hil, needs_netns
+
+
+@pytest.mark.parametrize("bad, text", [
+    ({"mode": "fast"}, "tuned or plain"), ({"priority": 120}, "1..99"), ({"spin_s": 0.5}, "not a spin"),
+    ({"lock_memory": "yes"}, "true or false"), ({"turbo": 1}, "turbo"),
+])
+def test_realtime_settings_are_validated(tmp_path, bad, text):
+    with pytest.raises(ConfigError, match=text):
+        RealtimeSettings.from_dict(bad)
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump({"base": str(CONFIG), "run": {"realtime": bad}}))
+    r = subprocess.run([sys.executable, "-m", "hil", "sim", "--config", str(path), "--out", str(tmp_path / "o"),
+                        "--duration", "0.01", "--quiet", "--no-plot"], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and text in r.stderr
+
+
+def test_defaults_and_overrides():
+    rt = load_experiment(CONFIG).run.realtime
+    assert rt.mode == "tuned" and rt.priority == 50 and rt.spin_s == 200e-6
+    rt2 = RealtimeSettings.from_dict({"mode": "plain", "cpu": 1, "gc_freeze": False})
+    assert rt2.mode == "plain" and rt2.cpu == 1 and rt2.gc_freeze is False
+
+
+@pytest.mark.skipif(not shutil.which("unshare"), reason="needs unshare")
+def test_refused_realtime_request_is_one_line_and_the_process_goes_on():
+    """In a user namespace (unshare -r) SCHED_FIFO is refused (no CAP_SYS_NICE over the
+    host's scheduler): one line each for what was not granted, and the call returns."""
+    code = ("from hil.config import RealtimeSettings\nfrom drivers.realtime import setup_realtime\n"
+            "import json, sys\n"
+            "got = setup_realtime(RealtimeSettings(priority=60, lock_memory=False), 'rig', "
+            "lambda l: print(l, file=sys.stderr))\nprint(json.dumps(got))\n")
+    r = subprocess.run(["unshare", "-r", sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    if r.returncode != 0 and "unshare" in r.stderr:
+        pytest.skip(f"unshare -r not permitted here: {r.stderr.strip()}")
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    assert got["sched_fifo"] is False and got["mode"] == "tuned"
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("rig: no SCHED_FIFO priority 60") and "chrt -f 60" in lines[0]
+    assert got["timer_slack_ns"] == 1000                  # prctl needs no privilege
+
+
+def test_plain_mode_asks_for_nothing():
+    from drivers.realtime import after_warmup, setup_realtime
+    rt = RealtimeSettings(mode="plain")
+    lines = []
+    got = setup_realtime(rt, "x", lines.append)
+    assert got["sched_fifo"] is False and got["timer_slack_ns"] is None and not lines
+    assert after_warmup(rt) is False
+
+
+def test_waits_reach_their_deadline_and_take_what_arrived():
+    calls = []
+    queue = ["a", "b"]
+
+    def poll(timeout):
+        calls.append(timeout)
+        if timeout > 0:
+            time.sleep(min(timeout, 0.002))
+        return queue.pop(0) if queue else None
+
+    deadline = time.monotonic() + 0.02
+    wait_until(deadline, poll, 0.005)
+    assert time.monotonic() >= deadline
+    assert calls[0] > 0.005 and 0.0 in calls              # blocking first, then spinning
+    assert all(c <= 0.02 for c in calls)
+    calls.clear()
+    wait_until(time.monotonic() - 1.0, poll, 0.005)       # overrun: still one look at the bus
+    assert calls == [0.0]
+    queue[:] = ["c", "d", "e"]
+    calls.clear()
+    deadline = time.monotonic() + 0.01
+    sleep_until(deadline, poll)
+    assert time.monotonic() >= deadline and queue == [] and calls == [0.0] * 4
+
+
+def test_timing_merge_and_summary_on_synthetic_stamps():
+    T, n = 0.001, 1000
+    k = np.arange(n)
+    rig = {"deadline": k * T, "start": k * T + 50e-6, "sensor_sent": k * T + 100e-6,
+           "command_recv": k * T + 400e-6, "overruns": np.array(2)}
+    rig["command_recv"][500:510] = np.nan                  # ten periods without a command in time
+    ctrl = {"t": k * T, "t_sensor_rx": k * T + 200e-6, "t_command_tx": k * T + 350e-6,
+            "compute_s": np.full(n, 120e-6)}
+    m = merge(rig, ctrl, T)
+    assert np.allclose(m["series"]["sensor_transport"], 100e-6)
+    s = timing_summary(rig, ctrl, T, "realtime")
+    assert s["skipped_start_periods"] == 100 and s["deadline_misses"] == 10
+    assert s["deadline_miss_rate"] == pytest.approx(10 / 900)
+    assert s["round_trip_us"]["p50"] == pytest.approx(300.0) and s["round_trip_us"]["n"] == 890
+    assert s["controller_us"]["p99"] == pytest.approx(150.0)
+    assert s["command_transport_us"]["max"] == pytest.approx(50.0)
+    assert s["compute_us"]["p50"] == pytest.approx(120.0) and s["rig_overruns"] == 2
+
+
+@needs_netns
+def test_realtime_run_records_its_timing(tmp_path):
+    """A 100 Hz real-time run over udp_multicast: the summary carries the merged timing
+    record (every period stamped by both nodes), the real-time set-up each node obtained
+    and its CPU time; timing.png is drawn."""
+    path = tmp_path / "rt.yaml"
+    path.write_text(yaml.safe_dump({"base": str(CONFIG), "run": {"period_s": 0.01, "watchdog_s": 0.25}}))
+    out = tmp_path / "rt"
+    r = _hil("run", "--config", str(path), "--controller", "replay", "--duration", "3.0", "--pacing",
+             "realtime", "--out", str(out), "--bus-json", json.dumps(MULTICAST_BUS), netns=True)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    t = s["timing"]
+    assert t["periods"] == 300 and t["skipped_start_periods"] == 10
+    recv = np.load(out / "rig_timing.npz")["command_recv"]
+    assert int(np.sum(~np.isfinite(recv))) == s["rig"]["missed_command_periods"]   # one account of misses
+    assert t["deadline_misses"] == int(np.sum(~np.isfinite(recv[10:])))
+    for key in ("round_trip_us", "sensor_transport_us", "controller_us", "command_transport_us", "compute_us"):
+        assert t[key]["n"] > 200 and t[key]["p50"] <= t[key]["p99"] <= t[key]["max"], key
+    # the stamps are causal: the rig sent, then the controller received, sent, then the rig got it
+    assert t["sensor_transport_us"]["p50"] > 0 and t["command_transport_us"]["p50"] > 0
+    assert t["round_trip_us"]["p50"] >= t["controller_us"]["p50"]
+    assert s["realtime"]["mode"] == "tuned" and s["rig"]["realtime"]["mode"] == "tuned"
+    assert s["cpu_s"] > 0 and s["rig"]["cpu_s"] > 0 and s["wall_s"] > 2.5
+    assert (out / "timing.png").stat().st_size > 10_000
+    res = np.load(out / "results.npz")
+    assert len(res["t_sensor_rx"]) == len(res["t"]) == 300
