@@ -3,9 +3,12 @@
 lock-step: send the period's sensor frames, wait for the command set that answers
            them (tagged with the same alive counter), integrate one period. The rig
            is the time master and a run is deterministic, as fast as the two nodes go.
-real-time: period boundaries on the monotonic clock; commands that arrive during a
-           period are applied from the next boundary; a period without a command
-           counts as missed, and `watchdog_s` of misses latch zero current.
+real-time: period boundaries on the monotonic clock; at each boundary the sensor frames
+           of the state integrated ahead go out at once, then the next period is
+           integrated under the held command (delay 1: the previous period's), then
+           the node waits for the boundary taking this period's command, applied from
+           the next boundary; a period without a command counts as missed, and
+           `watchdog_s` of misses latch zero current.
 """
 from __future__ import annotations
 
@@ -138,6 +141,8 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
         timing.sensor_sent[k] = time.monotonic()
         if k % status_every == 0:
             link.send(core.status_frame("RUNNING"))
+        if not lockstep:
+            core.integrate()          # [t_k, t_k+1] under the held command of period k-1
         if lockstep:
             limit = time.monotonic() + lockstep_timeout_s
             while True:
@@ -148,11 +153,13 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
                 if core.handle(msg):
                     timing.command_recv[k] = time.monotonic()
                     break
+            core.advance()
         elif tuned:
             wait_until(t0 + (k + 1) * T, poll, spin)
+            core.close_period()
         else:
             sleep_until(t0 + (k + 1) * T, poll)
-        core.advance()
+            core.close_period()
         if tuned and k == 100:
             after_warmup(rt)
         if progress is not None and k % 1000 == 0:

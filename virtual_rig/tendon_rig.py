@@ -131,7 +131,36 @@ class TendonRigCore:
         return tau
 
     def advance(self) -> None:
-        """Integrate [t_k, t_k+1] and move to period k+1."""
+        """Integrate [t_k, t_k+1] and move to period k+1 (lock-step and offline order:
+        the command accounting of period k, then the integration)."""
+        self._account()
+        if self.delay == 0:
+            self.applied = self.latest.copy()
+        self.integrate()
+        self._close()
+
+    def integrate(self) -> None:
+        """Integrate [t_k, t_k+1] with the applied (held) command; k is not advanced."""
+        tau = self.amplifier_torque(self.applied)
+        self.rec_t.append(self.k * self.T)
+        self.rec_x.append(self.plant.x.copy())
+        self.rec_tension.append(self.plant.tension(self.plant.x))
+        self.rec_tau.append(tau)
+        self.rec_enabled.append(self.enabled & (not self.watchdog_tripped))
+        self.plant.step(tau, self.T)
+
+    def close_period(self) -> None:
+        """Real-time order (command_delay_periods 1): `integrate()` ran right after the
+        period's sensor frames went out (the torque over [t_k, t_k+1] is the command of
+        period k-1, already known), so the state of t_k+1 is ready at the next deadline;
+        this, at the deadline, does the command accounting of period k and moves on.
+        A watchdog trip found here acts from t_k+1 on: causal, as on a real amplifier."""
+        if self.delay != 1:
+            raise ValueError("the real-time order needs command_delay_periods: 1")
+        self._account()
+        self._close()
+
+    def _account(self) -> None:
         if self.got_command:
             self.missed = 0
         else:
@@ -142,15 +171,8 @@ class TendonRigCore:
                 self.watchdog_trips += 1
                 self.latest[:] = 0
                 self.applied[:] = 0
-        if self.delay == 0:
-            self.applied = self.latest.copy()
-        tau = self.amplifier_torque(self.applied)
-        self.rec_t.append(self.k * self.T)
-        self.rec_x.append(self.plant.x.copy())
-        self.rec_tension.append(self.plant.tension(self.plant.x))
-        self.rec_tau.append(tau)
-        self.rec_enabled.append(self.enabled & (not self.watchdog_tripped))
-        self.plant.step(tau, self.T)
+
+    def _close(self) -> None:
         if self.delay == 1:
             self.applied = self.latest.copy()
         self.got_command = False
