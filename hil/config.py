@@ -305,7 +305,12 @@ def load_experiment_dict(path: Path, depth: int = 0) -> dict:
     if not base_path.is_file():
         raise ConfigError(f"{path}.base: no such file {base_path}")
     over = {k: v for k, v in d.items() if k != "base"}
-    return deep_merge(load_experiment_dict(base_path, depth + 1), over)
+    base = load_experiment_dict(base_path, depth + 1)
+    if "controller" in over and over["controller"] != base.get("controller") and "gains" not in over:
+        # a base's `gains:` overrides belong to the base's law; a file that runs another law
+        # does not inherit them (they would be unknown keys of that law)
+        base.pop("gains", None)
+    return deep_merge(base, over)
 
 
 def _with_overrides(base: dict, exp: dict, key: str, base_path: Path, where: str) -> dict:

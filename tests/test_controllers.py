@@ -7,7 +7,7 @@ from models.signals import TendonMeasurement
 from models.tendon import PlanarTwoLink
 from models.trajectory import SineRamp, Trajectory
 
-from conftest import CONFIG
+from conftest import CONFIG, ROOT
 
 
 def _meas(exp, t, q):
@@ -130,3 +130,19 @@ def test_replay_plays_torque_table_with_zero_order_hold(tmp_path):
     from models.validate import ConfigError
     with pytest.raises(ConfigError, match="expected t and 4 torques"):
         make_controller("replay", exp.model, {"table": str(bad)}, exp.trajectory, 0.001)
+
+
+def test_derived_config_running_another_law_does_not_inherit_gain_overrides(tmp_path):
+    """configs/tendon-2link-4motor-500hz.yaml overrides psfb's gains; a file based on it that
+    runs pid gets pid's gains (the psfb keys would be unknown to pid), one that keeps psfb
+    keeps the overrides."""
+    from hil.config import load_experiment
+    base = ROOT / "configs" / "tendon-2link-4motor-500hz.yaml"
+    p = tmp_path / "pid500.yaml"
+    p.write_text(f"base: {base}\ncontroller: pid\n")
+    exp = load_experiment(p)
+    assert exp.run.period_s == 0.002 and "KL" not in exp.gains()
+    exp.make_law()
+    q = tmp_path / "psfb500.yaml"
+    q.write_text(f"base: {base}\nrun: {{duration_s: 1.0}}\n")
+    assert load_experiment(q).gains()["KL"] == 80
