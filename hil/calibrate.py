@@ -99,11 +99,11 @@ def extract_samples(frames, exp) -> dict:
     frames whose E2E CRC or length is wrong as `decode_error`. Unknown ids and frames of
     other messages (commands, status) are counted and skipped. Periods missing between two
     complete sets are counted (`gaps`, `missing_periods`): from the alive counters, and
-    when two sets are more than 8 log periods apart (the log period is the median spacing
-    of one message's stamps: a lock-step run's wall time per period is not T) the multiple
-    of 16 periods nearest the time estimate is added. A stall of a lock-step run without a
-    loss longer than 8 log periods can so be counted as a gap of 16 (only counted; the
-    samples are unaffected); the
+    when two sets are further apart than 16 of the log's slow periods (the 99th percentile
+    of one message's stamp spacing: a lock-step run's wall time per period is not T, and it
+    stalls now and then) the multiple of 16 periods nearest the time estimate (elapsed
+    time / median spacing) is added. A stall longer than that without a loss would be
+    counted as a gap of 16 (only counted; the samples are unaffected); the
     encoder unwrapping stays valid across a gap as long as no encoder moved by half its
     16-bit wire range (1.6 revolutions) during it."""
     from drivers.channels import EncoderUnwrapper
@@ -123,8 +123,12 @@ def extract_samples(frames, exp) -> dict:
     # the log's own period: wall time per period differs from T in a lock-step run
     first_id = codec.frames[needed[0]].frame_id
     t_first = np.sort(stamps[[i for i, f in enumerate(frames) if f.arbitration_id == first_id]])
-    spacing = float(np.median(np.diff(t_first))) if len(t_first) > 2 else T
+    d_first = np.diff(t_first)
+    spacing = float(np.median(d_first)) if len(t_first) > 2 else T
     spacing = spacing if spacing > 0 else T
+    # a long stall of a lock-step run is not a lost counter cycle: only a pause longer than
+    # 16 of the log's slow (99th-percentile) periods can hide one
+    slow = max(float(np.percentile(d_first, 99)) if len(t_first) > 2 else T, spacing)
     window = 8 * max(T, spacing)
     counts["log_period_s"] = spacing
     open_sets: dict[int, list] = {}          # counter -> [t_first, {name: values}, stamps...]
@@ -186,7 +190,7 @@ def extract_samples(frames, exp) -> dict:
         # periods missing between two sets: from the alive counters while the stamps are
         # within half a counter cycle (receive-time jitter cannot fake a gap), else from time
         missing = (c2 - c1 - 1) % 16
-        if t2 - t1 >= window:                  # beyond the counter's reach: the multiple of 16
+        if t2 - t1 >= 16 * slow:               # beyond the counter's reach: the multiple of 16
             est = (t2 - t1) / spacing - 1      # nearest the time estimate
             missing += 16 * max(int(round((est - missing) / 16)), 0)
         if missing:
