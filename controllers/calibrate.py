@@ -104,16 +104,13 @@ class Calibrate(PID):
 
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
         e = self.traj.eval(t, 0)[0] - meas.q
-        ed = self.wd * (e - self.z)
-        u = self.kp * e + self.kd * ed + self.ki * self.integral
-        m = self.model
-        nb = m.null_vector
-        f = -(m.jj @ u) / m.r_a + self.bias(t, meas) * nb
+        f_hold, _ = self.link_tension(e)
+        nb = self.model.null_vector
+        f = f_hold + self.bias(t, meas) * nb
         f = f + max(0.0, float(np.max((self.floor - f) / nb))) * nb
         f = np.minimum(f, self.fmax)
-        self.integral = self.integral + self.period_s * e
-        self.z = self.a * self.z + (1.0 - self.a) * e
-        return TendonCommand(tau=m.r_a * f)
+        self.advance(e)
+        return TendonCommand(tau=self.model.r_a * f)
 
     def state(self):
         out = super().state()

@@ -48,20 +48,27 @@ class PID(Controller):
         self.integral = np.zeros(self.model.n)
         self.z = e0.copy()                  # derivative filter starts at rest
 
-    def output(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def link_tension(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The PID part of (5.7) as tendon tensions, -J_j (K_p e + K_d e' + K_i int e) / R_a,
+        and the derivative estimate e'."""
         ed = self.wd * (e - self.z)
         u = self.kp * e + self.kd * ed + self.ki * self.integral
-        r_a = self.model.r_a
-        f_pid = -(self.model.jj @ u) / r_a
+        return -(self.model.jj @ u) / self.model.r_a, ed
+
+    def output(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        f_pid, ed = self.link_tension(e)
         f, _ = self.model.add_bias(f_pid)
-        return r_a * f, ed
+        return self.model.r_a * f, ed
+
+    def advance(self, e: np.ndarray) -> None:
+        """Advance the states over the period (discretisation in the module docstring)."""
+        self.integral = self.integral + self.period_s * e
+        self.z = self.a * self.z + (1.0 - self.a) * e
 
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
         e = self.traj.eval(t, 0)[0] - meas.q
         tau, _ = self.output(e)
-        # advance the states over the period (discretisation in the module docstring)
-        self.integral = self.integral + self.period_s * e
-        self.z = self.a * self.z + (1.0 - self.a) * e
+        self.advance(e)
         return TendonCommand(tau=tau)
 
     def state(self):

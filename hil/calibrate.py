@@ -86,9 +86,6 @@ class CalibrationError(Exception):
     """The log holds too little to fit (exit code 2, one line)."""
 
 
-REJECT_REASONS = ("decode_error", "missing_partner", "saturation", "outlier")
-
-
 def extract_samples(frames, exp) -> dict:
     """Per-period samples (t, q, theta, tension, saturated) from a log's frames, and counts.
 
@@ -131,11 +128,11 @@ def extract_samples(frames, exp) -> dict:
     slow = max(float(np.percentile(d_first, 99)) if len(t_first) > 2 else T, spacing)
     window = 8 * max(T, spacing)
     counts["log_period_s"] = spacing
-    open_sets: dict[int, list] = {}          # counter -> [t_first, {name: values}, stamps...]
-    complete: list[tuple[float, dict]] = []
+    open_sets: dict[int, tuple[dict, list]] = {}     # counter -> ({name: values}, stamps)
+    complete: list[tuple[float, int, dict]] = []     # (time, counter, {name: values})
 
     def drop(counter):
-        parts = open_sets.pop(counter)[1]
+        parts = open_sets.pop(counter)[0]
         counts["missing_partner_sets"] += 1
         counts["missing_partner_frames"] += len(parts)
 
@@ -153,22 +150,24 @@ def extract_samples(frames, exp) -> dict:
         if dec.status != "ok":
             counts["decode_error"][dec.status] = counts["decode_error"].get(dec.status, 0) + 1
             continue
-        for c in [c for c, e in open_sets.items() if t - e[0] > window]:
+        for c in [c for c, (_, ts) in open_sets.items() if t - ts[0] > window]:
             drop(c)
         entry = open_sets.get(dec.counter)
-        if entry is not None and dec.name in entry[1]:
-            if entry[1][dec.name] == dec.values:         # the same frame twice (a logging echo)
+        if entry is not None and dec.name in entry[0]:
+            if entry[0][dec.name] == dec.values:         # the same frame twice (a logging echo)
                 counts["duplicate_frames"] += 1
                 continue
             drop(dec.counter)                            # a new period with a wrapped counter
             entry = None
         if entry is None:
-            entry = open_sets[dec.counter] = [t, {}]
-        entry[1][dec.name] = dec.values
-        entry.append(t)
-        if len(entry[1]) == len(needed):
+            entry = open_sets[dec.counter] = ({}, [])
+        parts, ts = entry
+        parts[dec.name] = dec.values
+        ts.append(t)
+        if len(parts) == len(needed):
             # the set's time: the median of its frames' stamps (robust to one late frame)
-            complete.append((float(np.median(entry[2:])), dec.counter, open_sets.pop(dec.counter)[1]))
+            del open_sets[dec.counter]
+            complete.append((float(np.median(ts)), dec.counter, parts))
     for c in list(open_sets):
         drop(c)
     complete.sort(key=lambda e: e[0])
@@ -187,8 +186,8 @@ def extract_samples(frames, exp) -> dict:
         for i, (cell, (mm, sig)) in enumerate(zip(codec.cells, lay.cells)):
             out["tension"][k, i], out["saturated"][k, i] = cell.to_newton(vals[mm][sig])
     for (t1, c1, _), (t2, c2, _) in zip(complete, complete[1:]):
-        # periods missing between two sets: from the alive counters while the stamps are
-        # within half a counter cycle (receive-time jitter cannot fake a gap), else from time
+        # periods missing between two sets: from the alive counters (stamp jitter cannot
+        # fake a gap); past 16 slow log periods also the counter cycles the time says passed
         missing = (c2 - c1 - 1) % 16
         if t2 - t1 >= 16 * slow:               # beyond the counter's reach: the multiple of 16
             est = (t2 - t1) / spacing - 1      # nearest the time estimate

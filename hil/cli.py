@@ -434,18 +434,25 @@ def cmd_analyze(args) -> int:
 
 
 # ----------------------------------------------------------------------------- demo
+def _read_log(path: str):
+    """(the log, its read problems {kind: count, non-zero only}); an unreadable log is a
+    user error (one line, exit 2)."""
+    from hil.replay import LogError, read_log
+    try:
+        log = read_log(Path(path))
+    except LogError as exc:
+        raise ConfigError(str(exc)) from None
+    return log, {k: v for k, v in log.counts.items() if k != "frames" and v}
+
+
 def cmd_replay(args) -> int:
-    from hil.replay import LogError, read_log, replay
+    from hil.replay import replay
     from hil.results import write_results
 
     exp = load_experiment(args.config).with_overrides(controller=args.controller)
-    try:
-        log = read_log(Path(args.log))
-    except LogError as exc:
-        raise ConfigError(str(exc)) from None
+    log, damaged = _read_log(args.log)
     rep, res = replay(log.frames, exp)
     rep.update({"log": str(args.log), "config": str(exp.path), "log_counts": log.counts})
-    damaged = {k: v for k, v in log.counts.items() if k != "frames" and v}
     print(f"{args.log}: {log.counts['frames']} frames read" + (f", skipped {damaged}" if damaged else ""))
     print(f"replayed {rep['periods_replayed']} periods through {rep['law']} "
           f"({rep['lost_periods']} lost, sensor frames {rep['sensor_frames']}); "
@@ -472,20 +479,18 @@ def cmd_calibrate(args) -> int:
     import datetime
 
     from hil.calibrate import CalibrationError, calibrate, calibration_yaml, plot_calibration
-    from hil.replay import LogError, read_log
 
     exp = load_experiment(args.config)
     out = Path(args.out)
     if out.suffix.lower() not in (".yaml", ".yml"):
         raise ConfigError(f"--out {out}: expected a .yaml file name (the PNG goes beside it)")
+    log, damaged = _read_log(args.log)
     try:
-        log = read_log(Path(args.log))
         rep = calibrate(log.frames, exp, noise_n=args.noise)
-    except (LogError, CalibrationError) as exc:
-        raise ConfigError(f"{args.log}: {exc}" if isinstance(exc, CalibrationError) else str(exc)) from None
+    except CalibrationError as exc:
+        raise ConfigError(f"{args.log}: {exc}") from None
     rep["counts"].update({f"log_{k}": v for k, v in log.counts.items() if k != "frames"})
     c = rep["counts"]
-    damaged = {k: v for k, v in log.counts.items() if k != "frames" and v}
     print(f"{args.log}: {c['frames']} frames" + (f" (read problems: {damaged})" if damaged else "")
           + f"; {c['complete_sets']} complete sensor sets; rejected: decode error "
           f"{sum(c['decode_error'].values())} frames {c['decode_error']}, missing partner frame "

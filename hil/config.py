@@ -108,7 +108,6 @@ class RealtimeSettings:
         return out
 
 
-
 @dataclass
 class RunSettings:
     duration_s: float = 20.0

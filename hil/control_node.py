@@ -145,12 +145,11 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
             if replies:
                 core.t_sensor_rx.append(t_rx)
                 core.t_command_tx.append(t_ready)
-            flush_log()
-            if replies:
                 started = True
                 k = core.k
                 if rt is not None and k >= 100 and not frozen:
-                    frozen = after_warmup(rt) or True
+                    after_warmup(rt)
+                    frozen = True
                 if k // status_every != last_k // status_every:
                     send(core.status_frame(run_state))
                 if k // enable_every != last_k // enable_every and k > 0:
@@ -158,6 +157,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
                 if progress is not None and k // 1000 != last_k // 1000:
                     progress(k, total)
                 last_k = k
+            flush_log()
             if core.rig_done:
                 return "done"
             if started and core.k is not None and core.k + 1 >= total + 1000:

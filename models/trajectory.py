@@ -50,6 +50,12 @@ def _ramp_polys(ramp_a: float, power: int, order: int) -> tuple[np.ndarray, ...]
     return tuple(polys)
 
 
+@lru_cache(maxsize=64)
+def _ramp_poly_coeffs(ramp_a: float, power: int, order: int) -> tuple[tuple[float, ...], ...]:
+    """_ramp_polys as tuples of floats (what the Horner loop of derivative_list reads)."""
+    return tuple(tuple(float(c) for c in pk) for pk in _ramp_polys(ramp_a, power, order))
+
+
 @dataclass(frozen=True)
 class SineRamp:
     """One link's q_d(t) = A sin(w t + phase) (1 - exp(-a t^p)) + offset."""
@@ -64,17 +70,27 @@ class SineRamp:
     def _ramp_polys(self, order: int) -> tuple[np.ndarray, ...]:
         return _ramp_polys(self.ramp_a, self.ramp_power, order)
 
-    def derivatives(self, t, order: int) -> np.ndarray:
-        """[q_d, q_d', ..., q_d^(order)] at time t (t may be complex)."""
-        e = np.exp(-self.ramp_a * t ** self.ramp_power)
-        polys = self._ramp_polys(order)
-        h = [1.0 - e] + [-e * P.polyval(t, polys[k]) for k in range(1, order + 1)]
+    def derivative_list(self, t, order: int) -> list:
+        """[q_d, q_d', ..., q_d^(order)] at time t as a list. A real t (float) is evaluated
+        with the math module (the sampled laws call this every period: numpy's per-call cost
+        on scalars would dominate); a complex or array t with numpy (complex-step checks)."""
+        if isinstance(t, float):
+            exp, sin, cos = math.exp, math.sin, math.cos
+        else:
+            exp, sin, cos = np.exp, np.sin, np.cos
+        e = exp(-self.ramp_a * t ** self.ramp_power)
+        polys = _ramp_poly_coeffs(self.ramp_a, self.ramp_power, order)
+        h = [1.0 - e]
+        for k in range(1, order + 1):
+            acc = 0.0
+            for c in reversed(polys[k]):           # Horner: P_k(t)
+                acc = acc * t + c
+            h.append(-e * acc)
         w = self.omega_rad_s
         arg = w * t + self.phase_rad
-        sc = (np.sin(arg), np.cos(arg))
-        # d^j/dt^j sin = sin, cos, -sin, -cos, ...
-        g = [self.amplitude_rad * w ** j * (sc[j % 2] if j % 4 < 2 else -sc[j % 2])
-             for j in range(order + 1)]
+        sn, cs = sin(arg), cos(arg)
+        cyc = (sn, cs, -sn, -cs)                   # d^j/dt^j sin = sin, cos, -sin, -cos, ...
+        g = [self.amplitude_rad * w ** j * cyc[j % 4] for j in range(order + 1)]
         out = []
         for k in range(order + 1):
             row = _BINOM[k]
@@ -83,8 +99,11 @@ class SineRamp:
                 acc = acc + row[j] * g[j] * h[k - j]
             out.append(acc)
         out[0] = out[0] + self.offset_rad
-        return np.array(out)
+        return out
 
+    def derivatives(self, t, order: int) -> np.ndarray:
+        """[q_d, q_d', ..., q_d^(order)] at time t (t may be complex)."""
+        return np.array(self.derivative_list(t, order))
 
 
 class Trajectory:
@@ -95,6 +114,7 @@ class Trajectory:
             raise ValueError("trajectory needs at least one link")
         self.links = list(links)
         self.n = len(links)
+        self._last: tuple | None = None          # (t, order, rows) of the last real evaluation
 
     def eval(self, t, order: int = 2) -> np.ndarray:
         """Array of shape (order+1, n): row k is d^k q_d / dt^k.
@@ -104,87 +124,13 @@ class Trajectory:
         q_d .. q_d^(4) at t) returns a copy of its rows instead of evaluating again."""
         if isinstance(t, (float, int)):
             t = float(t)
-            last = self.__dict__.get("_last")
+            last = self._last
             if last is not None and last[0] == t and last[1] >= order:
                 return last[2][:order + 1].copy()
-            out = self._eval_position(t) if order == 0 else self._eval_floats(t, order)
+            out = np.array(list(zip(*[lk.derivative_list(t, order) for lk in self.links])))
             self._last = (t, order, out.copy())
             return out
         return np.stack([lk.derivatives(t, order) for lk in self.links], axis=1)
-
-    def _tables(self, order: int):
-        """Per-order constants of the vectorised real evaluation (built once per order)."""
-        cache = self.__dict__.setdefault("_tab", {})
-        if order not in cache:
-            polys = [lk._ramp_polys(order) for lk in self.links]
-            deg = max(len(pk) for pl in polys for pk in pl)
-            coef = np.zeros((order + 1, self.n, deg))      # P_k coefficients, per link
-            for i, pl in enumerate(polys):
-                for k, pk in enumerate(pl):
-                    coef[k, i, :len(pk)] = pk
-            amp = np.array([lk.amplitude_rad for lk in self.links])
-            w = np.array([lk.omega_rad_s for lk in self.links])
-            wpow = amp[None, :] * w[None, :] ** np.arange(order + 1)[:, None]
-            # Leibniz: q^(k) = sum_j C(k,j) g^(j) h^(k-j) as one (order+1)^2 contraction
-            lei = np.zeros((order + 1, order + 1, order + 1))
-            for k in range(order + 1):
-                for j in range(k + 1):
-                    lei[k, j, k - j] = _BINOM[k][j]
-            cache[order] = (coef, deg, w, wpow, lei,
-                            np.array([lk.ramp_a for lk in self.links]),
-                            np.array([lk.ramp_power for lk in self.links], dtype=float),
-                            np.array([lk.phase_rad for lk in self.links]),
-                            np.array([lk.offset_rad for lk in self.links]))
-        return cache[order]
-
-    def _eval_position(self, t: float) -> np.ndarray:
-        """q_d(t) alone (order 0) in floats: what PID-type laws and the recorder ask for."""
-        out = np.empty((1, self.n))
-        for i, lk in enumerate(self.links):
-            ramp = 1.0 - math.exp(-lk.ramp_a * t ** lk.ramp_power)
-            out[0, i] = lk.amplitude_rad * math.sin(lk.omega_rad_s * t + lk.phase_rad) * ramp + lk.offset_rad
-        return out
-
-    def _eval_floats(self, t: float, order: int) -> np.ndarray:
-        """_eval_real in Python floats (the same Leibniz sum, P_k by Horner): for 1-2 links
-        and order <= 4 a float loop costs a fraction of the einsum's fixed overhead."""
-        out = np.empty((order + 1, self.n))
-        binom = _BINOM
-        for i, lk in enumerate(self.links):
-            polys = _ramp_polys(lk.ramp_a, lk.ramp_power, order)
-            e = math.exp(-lk.ramp_a * t ** lk.ramp_power)
-            h = [1.0 - e]
-            for k in range(1, order + 1):
-                acc = 0.0
-                for c in reversed(polys[k].tolist()):
-                    acc = acc * t + c
-                h.append(-e * acc)
-            arg = lk.omega_rad_s * t + lk.phase_rad
-            sn, cs = math.sin(arg), math.cos(arg)
-            cyc = (sn, cs, -sn, -cs)
-            amp, w = lk.amplitude_rad, lk.omega_rad_s
-            g = [amp * w ** j * cyc[j % 4] for j in range(order + 1)]
-            for k in range(order + 1):
-                row = binom[k]
-                acc = 0.0
-                for j in range(k + 1):
-                    acc += row[j] * g[j] * h[k - j]
-                out[k, i] = acc
-            out[0, i] += lk.offset_rad
-        return out
-
-    def _eval_real(self, t: float, order: int) -> np.ndarray:
-        coef, deg, w, wpow, lei, a, p, phase, off = self._tables(order)
-        e = np.exp(-a * t ** p)
-        h = -e * (coef @ (t ** np.arange(deg)))             # (order+1, n): -E P_k
-        h[0] = 1.0 - e
-        arg = w * t + phase
-        s, c = np.sin(arg), np.cos(arg)
-        cyc = np.array([s, c, -s, -c])
-        g = wpow * cyc[np.arange(order + 1) % 4]             # (order+1, n)
-        out = np.einsum("kjl,jn,ln->kn", lei, g, h)
-        out[0] += off
-        return out
 
 
 def trajectory_from_dict(cfg: dict, n_links: int, where: str = "trajectory") -> Trajectory:

@@ -115,7 +115,6 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
     T = core.T
     timing = timing if timing is not None else RigTiming(n_periods)
     tuned = rt is not None and rt.mode == "tuned" and not lockstep
-    spin = rt.spin_s if tuned else 0.0
     k = 0
 
     def poll(timeout):
@@ -141,8 +140,6 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
         timing.sensor_sent[k] = time.monotonic()
         if k % status_every == 0:
             link.send(core.status_frame("RUNNING"))
-        if not lockstep:
-            core.integrate()          # [t_k, t_k+1] under the held command of period k-1
         if lockstep:
             limit = time.monotonic() + lockstep_timeout_s
             while True:
@@ -154,11 +151,12 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
                     timing.command_recv[k] = time.monotonic()
                     break
             core.advance()
-        elif tuned:
-            wait_until(t0 + (k + 1) * T, poll, spin)
-            core.close_period()
         else:
-            sleep_until(t0 + (k + 1) * T, poll)
+            core.integrate()          # [t_k, t_k+1] under the held command of period k-1
+            if tuned:
+                wait_until(t0 + (k + 1) * T, poll, rt.spin_s)
+            else:
+                sleep_until(t0 + (k + 1) * T, poll)
             core.close_period()
         if tuned and k == 100:
             after_warmup(rt)

@@ -17,6 +17,7 @@ checked against solve_ivp in tests/test_plant.py.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -284,7 +285,6 @@ class _ScalarDynamics:
         return f
 
     def deriv(self, x, tau):
-        import math
         n, m = self.n, self.m
         jj, ra = self.jj, self.ra
         qd, thd = x[n:2 * n], x[2 * n + m:]
