@@ -21,6 +21,7 @@ from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
+import can
 import cantools
 import crccheck
 from cantools.autosar.end_to_end import compute_profile2_crc
@@ -124,9 +125,47 @@ class FrameSet:
     def __getitem__(self, name: str) -> MessageCodec:
         return self.by_name[name]
 
+    def message(self, name: str, values: dict, counter: int, channel: str | None = None) -> can.Message:
+        """A frame of message `name` from raw signal values, E2E header filled in."""
+        codec = self.by_name[name]
+        return can.Message(arbitration_id=codec.frame_id, is_extended_id=False,
+                           data=codec.encode(values, counter), channel=channel)
+
     def decode(self, arbitration_id: int, data: bytes) -> Decoded | None:
         """None for an id the DBC does not define."""
         codec = self.by_id.get(arbitration_id)
         if codec is None:
             return None
         return codec.decode(data)
+
+
+class SetAssembler:
+    """Collects the sensor frames of one period: a set is complete when every message of
+    `needed` arrived with the same alive counter. A new counter value discards an
+    incomplete set (counted in `incomplete_sets`); frames whose E2E CRC or length is wrong
+    are counted by status and ignored; other messages are not looked at."""
+
+    def __init__(self, needed):
+        self.needed = set(needed)
+        self.pending: dict[str, dict] = {}
+        self.pending_counter: int | None = None
+        self.counts = {"ok": 0, "crc": 0, "dlc": 0, "incomplete_sets": 0}
+
+    def collect(self, name: str, status: str, counter: int, values: dict) -> dict | None:
+        """The raw values {message: signals} of a complete set, else None."""
+        if name not in self.needed:
+            return None
+        if status != "ok":
+            self.counts[status] = self.counts.get(status, 0) + 1
+            return None
+        self.counts["ok"] += 1
+        if self.pending_counter is not None and counter != self.pending_counter:
+            self.counts["incomplete_sets"] += 1
+            self.pending = {}
+        self.pending_counter = counter
+        self.pending[name] = values
+        if len(self.pending) < len(self.needed):
+            return None
+        vals = self.pending
+        self.pending, self.pending_counter = {}, None
+        return vals

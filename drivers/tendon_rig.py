@@ -12,7 +12,7 @@ import can
 import numpy as np
 
 from drivers.channels import Amplifier, Encoder, EncoderUnwrapper, LoadCell
-from drivers.frames import FrameSet
+from drivers.frames import FrameSet, SetAssembler
 
 DBC_NAME = "tendon_rig"
 MAX_LINKS = 2
@@ -80,9 +80,7 @@ class TendonRigCodec:
 
     # ---------------------------------------------------------------- messages
     def message(self, name: str, values: dict, counter: int) -> can.Message:
-        codec = self.frames[name]
-        return can.Message(arbitration_id=codec.frame_id, is_extended_id=False,
-                           data=codec.encode(values, counter), channel=self.channel)
+        return self.frames.message(name, values, counter, self.channel)
 
     # ---------------------------------------------------------------- rig side
     def encode_sensors(self, counter: int, link_counts, motor_counts, cell_codes) -> list[can.Message]:
@@ -106,40 +104,22 @@ class TendonRigCodec:
         return [self.message(name, groups[name], counter) for name in self.layout.command_messages]
 
 
-class SensorAssembler:
-    """Collects the sensor frames of one period; yields a measurement when the set is complete.
-
-    A set is complete when every sensor message of the layout arrived with the same alive
-    counter. A new counter value discards an incomplete set (counted in `incomplete_sets`).
-    Frames whose E2E CRC or length is wrong are counted and ignored."""
+class SensorAssembler(SetAssembler):
+    """Collects the sensor frames of one period (drivers/frames.py `SetAssembler`) and
+    turns a complete set into link/motor angles, tensions and saturation flags."""
 
     def __init__(self, codec: TendonRigCodec):
+        super().__init__(codec.layout.sensor_messages)
         self.codec = codec
         self.lay = codec.layout
-        self.needed = set(self.lay.sensor_messages)
         self.link_unwrap = [EncoderUnwrapper(codec.encoder.wire_bits) for _ in range(self.lay.n)]
         self.motor_unwrap = [EncoderUnwrapper(codec.encoder.wire_bits) for _ in range(self.lay.m)]
-        self.pending: dict[str, dict] = {}
-        self.pending_counter: int | None = None
-        self.counts = {"ok": 0, "crc": 0, "dlc": 0, "incomplete_sets": 0}
 
     def feed(self, name: str, status: str, counter: int, values: dict):
         """Returns (counter, q, theta, tension, saturated) for a complete set, else None."""
-        if name not in self.needed:
+        vals = self.collect(name, status, counter, values)
+        if vals is None:
             return None
-        if status != "ok":
-            self.counts[status] = self.counts.get(status, 0) + 1
-            return None
-        self.counts["ok"] += 1
-        if self.pending_counter is not None and counter != self.pending_counter:
-            self.counts["incomplete_sets"] += 1
-            self.pending = {}
-        self.pending_counter = counter
-        self.pending[name] = values
-        if len(self.pending) < len(self.needed):
-            return None
-        vals = self.pending
-        self.pending, self.pending_counter = {}, None
         enc = self.codec.encoder
         q = np.array([enc.to_rad(u.update(vals[m][s])) for u, (m, s) in zip(self.link_unwrap, self.lay.links)])
         th = np.array([enc.to_rad(u.update(vals[m][s])) for u, (m, s) in zip(self.motor_unwrap, self.lay.motors)])

@@ -16,17 +16,29 @@ def frame_bits_worst(dlc: int, extended: bool = False) -> int:
     return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
 
 
-def tendon_busload(n: int, m: int, period_s: float, bitrate: int = 1_000_000):
-    """Rows (name, dlc, bits, rate_hz, bit/s) and the total fraction of the bit rate."""
-    frames = FrameSet(DBC_NAME)
-    lay = Layout(n, m)
+def busload(frames: FrameSet, periodic: list[str], period_s: float, bitrate: int = 1_000_000,
+            cyclic=("RIG_Status", "CTRL_Status", "CTRL_AmpEnable")):
+    """Rows (name, dlc, bits, rate_hz, bit/s) and the total fraction of the bit rate: the
+    `periodic` messages once per control period, the `cyclic` ones at their DBC cycle time."""
     rows = []
-    for name in lay.sensor_messages + lay.command_messages:
+    for name in periodic:
         c = frames[name]
         rows.append((name, c.length, frame_bits_worst(c.length), 1.0 / period_s))
-    for name in ("RIG_Status", "CTRL_Status", "CTRL_AmpEnable"):
+    for name in cyclic:
         c = frames[name]
         rows.append((name, c.length, frame_bits_worst(c.length), 1000.0 / c.cycle_time_ms))
     rows = [(nm, dlc, bits, hz, bits * hz) for nm, dlc, bits, hz in rows]
     total = sum(r[4] for r in rows)
     return rows, total / bitrate
+
+
+def tendon_busload(n: int, m: int, period_s: float, bitrate: int = 1_000_000):
+    lay = Layout(n, m)
+    return busload(FrameSet(DBC_NAME), lay.sensor_messages + lay.command_messages, period_s, bitrate)
+
+
+def experiment_busload(exp, bitrate: int = 1_000_000):
+    """busload of an experiment's rig (either kind), from the codec its controller uses."""
+    codec = exp.controller_codec()
+    lay = codec.layout
+    return busload(codec.frames, list(lay.sensor_messages) + list(lay.command_messages), exp.run.period_s, bitrate)

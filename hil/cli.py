@@ -61,13 +61,23 @@ def _bus_cfg(args, exp) -> dict:
     return _explicit_bus(args) or resolve_auto(exp.bus)
 
 
+def tendon_only(exp, command: str):
+    """The experiment, if it is a tendon rig (the commands written for its frames and models)."""
+    if exp.kind != "tendon":
+        raise ConfigError(f"hil {command}: {exp.path.name} is a {exp.kind} experiment; "
+                          f"`hil {command}` works on the tendon rigs only")
+    return exp
+
+
 # ----------------------------------------------------------------------------- sim
 def cmd_sim(args) -> int:
     from hil.offline import run_offline
-    from hil.results import plot_results, write_results
+    from hil.results import write_results
 
     exp = _experiment(args)
     out = Path(args.out)
+    if args.continuous and exp.kind != "tendon":
+        raise ConfigError(f"--continuous: not available for the {exp.kind} rig (sampled runs only)")
     if args.continuous:
         if args.log:
             raise ConfigError("--log: the continuous run exchanges no frames; log a sampled run (drop --continuous)")
@@ -86,10 +96,11 @@ def cmd_sim(args) -> int:
     summary.update({"config": str(exp.path), "mode": "offline", "pacing": exp.run.pacing,
                     "period_s": exp.run.period_s, "wall_s": wall, "rig": rig.summary(),
                     "deadline_misses": 0, "frame_log": args.log, "frames_logged": log.count})
-    write_results(out, res, summary, rig.truth())
+    truth = rig.truth()
+    write_results(out, res, summary, truth)
     if not args.no_plot:
-        plot_results(out, res, f"{exp.name} / {exp.law} (offline)")
-    _print_summary(summary, out)
+        exp.plot(out, res, f"{exp.name} / {exp.law} (offline)", truth)
+    print(f"{exp.summary_line(summary)} -> {out}")
     return 0
 
 
@@ -125,14 +136,6 @@ def _sim_continuous(exp, out: Path, args) -> int:
     return 0 if summary["status"] in ("ok", "wall-limit") else 4
 
 
-def _print_summary(s: dict, out: Path) -> None:
-    rms = ", ".join(f"{x:.3f}" for x in s["rms_error_deg"])
-    mx = ", ".join(f"{x:.3f}" for x in s["max_error_deg"])
-    print(f"{s['law']}: RMS error [{rms}] deg, max [{mx}] deg, min tension "
-          f"{min(s['min_tension_n']) if s['min_tension_n'] else float('nan'):.2f} N, "
-          f"clamps {s['clamp_counts']} -> {out}")
-
-
 # ----------------------------------------------------------------------------- nodes
 def ended_text(exc: BaseException | None) -> str:
     """How a node's run ended, for rig.json / summary.json."""
@@ -160,15 +163,12 @@ def _realtime_setup(exp, who: str):
 
 def cmd_rig(args) -> int:
     from virtual_rig.node import RigTiming, run_rig
-    from virtual_rig.tendon_rig import TendonRigCore
     from hil.control_node import FrameLog
     from hil.offline import n_periods
 
     exp = _experiment(args)
-    params = exp.rig_params()
     bus_cfg = _bus_cfg(args, exp)
-    core = TendonRigCore(params, exp.run.period_s, delay_periods=exp.run.command_delay_periods,
-                         watchdog_s=exp.run.watchdog_s, lockstep=exp.run.pacing == "lockstep")
+    core = exp.make_rig_core()
     log = FrameLog(Path(args.log) if args.log else None)
     bus = open_bus(bus_cfg)
     err = None
@@ -202,13 +202,12 @@ def cmd_rig(args) -> int:
 
 
 def cmd_control(args) -> int:
-    from hil.control_core import TendonControllerCore
     from hil.control_node import FrameLog, run_controller
-    from hil.results import plot_results, write_results
+    from hil.results import write_results
 
     exp = _experiment(args)
     bus_cfg = _bus_cfg(args, exp)
-    core = TendonControllerCore(exp.make_law(), exp.controller_codec(), exp.run.period_s)
+    core = exp.make_controller_core()
     out = Path(args.out) if args.out else None
     log_path = Path(args.log) if args.log else (out / "frames.log" if out else None)
     log = FrameLog(log_path)
@@ -264,7 +263,7 @@ def cmd_control(args) -> int:
             write_results(out, res, summary)
             if len(res["t"]) and not args.no_plot:
                 title = f"{exp.name} / {exp.law} ({'DRY RUN, not applied' if dry else 'bus'}, {exp.run.pacing})"
-                plot_results(out, res, title)
+                exp.plot(out, res, title)
     return 0
 
 
@@ -331,6 +330,12 @@ def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=Non
         rig = json.loads(rig_json.read_text())
         summary["rig"] = rig
         summary["deadline_misses"] = rig.get("missed_command_periods")
+    truth_file = out / "rig_truth.npz"
+    if plots and exp.kind == "maglev" and truth_file.exists() and (out / "results.npz").exists():
+        import numpy as np
+        # the parameter plot (Fig. 6.6) needs the rig's L(z(t)), B(z(t), i(t)): redrawn here
+        exp.plot(out, dict(np.load(out / "results.npz")), f"{exp.name} / {exp.law} (bus, {exp.run.pacing})",
+                 dict(np.load(truth_file)))
     timing_file = out / "rig_timing.npz"
     if timing_file.exists() and (out / "results.npz").exists():
         from hil.timing import plot_timing, timing_summary
@@ -380,20 +385,21 @@ def cmd_run(args) -> int:
             return subprocess.call(cmd, stdin=subprocess.DEVNULL)
     s = run_two_processes(args.config, out, controller=args.controller, duration=args.duration,
                           pacing=args.pacing, bus_cfg=bus_cfg, progress=True, plots=not args.no_plot)
-    _print_summary(s, out)
+    print(f"{load_experiment(args.config).summary_line(s)} -> {out}")
     print(f"bus {s['bus']}; frame log: {s.get('frame_log')}  ({s.get('frames_logged')} frames)")
     return 0
 
 
 # ----------------------------------------------------------------------------- busload
 def cmd_busload(args) -> int:
-    from hil.busload import tendon_busload
+    from hil.busload import experiment_busload
 
     exp = load_experiment(args.config)
     bitrate = int(args.bitrate)
-    rows, frac = tendon_busload(exp.model.n, exp.model.m, exp.run.period_s, bitrate)
-    print(f"{exp.name}: n = {exp.model.n} links, m = {exp.model.m} motors, "
-          f"{1 / exp.run.period_s:g} Hz, {bitrate / 1e6:g} Mbit/s, worst-case bit stuffing")
+    rows, frac = experiment_busload(exp, bitrate)
+    what = (f"n = {exp.model.n} links, m = {exp.model.m} motors" if exp.kind == "tendon"
+            else "gap + coil-current sensors, coil-voltage command")
+    print(f"{exp.name}: {what}, {1 / exp.run.period_s:g} Hz, {bitrate / 1e6:g} Mbit/s, worst-case bit stuffing")
     print(f"{'message':<18} {'DLC':>3} {'bits':>5} {'rate/Hz':>8} {'kbit/s':>8}")
     for name, dlc, bits, hz, bps in rows:
         print(f"{name:<18} {dlc:>3} {bits:>5} {hz:>8.0f} {bps / 1e3:>8.1f}")
@@ -407,7 +413,7 @@ def cmd_analyze(args) -> int:
 
     from hil.analyze import analyze, format_report, freeze_adaptation
 
-    exp = load_experiment(args.config).with_overrides(controller=args.controller)
+    exp = tendon_only(load_experiment(args.config).with_overrides(controller=args.controller), "analyze")
     if args.delay is not None:
         exp.run.command_delay_periods = args.delay
     if args.period is not None:
@@ -449,7 +455,7 @@ def cmd_replay(args) -> int:
     from hil.replay import replay
     from hil.results import write_results
 
-    exp = load_experiment(args.config).with_overrides(controller=args.controller)
+    exp = tendon_only(load_experiment(args.config).with_overrides(controller=args.controller), "replay")
     log, damaged = _read_log(args.log)
     rep, res = replay(log.frames, exp)
     rep.update({"log": str(args.log), "config": str(exp.path), "log_counts": log.counts})
@@ -480,7 +486,7 @@ def cmd_calibrate(args) -> int:
 
     from hil.calibrate import CalibrationError, calibrate, calibration_yaml, plot_calibration
 
-    exp = load_experiment(args.config)
+    exp = tendon_only(load_experiment(args.config), "calibrate")
     out = Path(args.out)
     if out.suffix.lower() not in (".yaml", ".yml"):
         raise ConfigError(f"--out {out}: expected a .yaml file name (the PNG goes beside it)")
@@ -537,15 +543,23 @@ def cmd_demo(args) -> int:
         (describe(bus_cfg) if bus_cfg else "a loopback hub on 127.0.0.1")
     print(f"[demo] {exp.name}: {', '.join(laws)} side by side, each as rig + controller processes, "
           f"lock-step, {args.duration:g} s, over {where}", flush=True)
+    runs = [(law, args.config, law) for law in laws]
+    mag = None
+    if args.maglev != "none":
+        mag = load_experiment(args.maglev)
+        if mag.kind != "maglev":
+            raise ConfigError(f"--maglev {args.maglev}: not a maglev experiment (kind {mag.kind})")
+        runs.append((mag.name, args.maglev, mag.law))
+        print(f"[demo] and the Ch.6 maglev {mag.name} ({mag.law}), {args.duration:g} s, the same way", flush=True)
     t0 = time.perf_counter()
     procs = {}
-    for law in laws:
-        (out / law).mkdir(parents=True, exist_ok=True)
-        cmd = supervisor_cmd(args.config, out / law, law, args.duration, "lockstep", bus_cfg)
+    for name, config, law in runs:
+        (out / name).mkdir(parents=True, exist_ok=True)
+        cmd = supervisor_cmd(config, out / name, law, args.duration, "lockstep", bus_cfg)
         if netns:
             cmd = in_private_netns(cmd)
-        errf = open(out / law / "run.log", "w")
-        procs[law] = (subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=errf, stderr=subprocess.STDOUT), errf)
+        errf = open(out / name / "run.log", "w")
+        procs[name] = (subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=errf, stderr=subprocess.STDOUT), errf)
     failed = []
     for law, (p, errf) in procs.items():
         if p.wait() != 0:
@@ -566,6 +580,11 @@ def cmd_demo(args) -> int:
     for law, s in rows:
         print(f"{law}: plots {out / law}/errors.png, torques.png, tensions.png; "
               f"frame log {s['frame_log']} ({s['frames_logged']} frames); summary {out / law}/summary.json")
+    if mag is not None:
+        s = load_summary(out / mag.name)
+        print(f"{mag.name}: {mag.summary_line(s)}")
+        print(f"{mag.name}: plots {out / mag.name}/gap.png, coil.png, parameters.png; frame log "
+              f"{s['frame_log']} ({s['frames_logged']} frames)")
     print(f"[demo] done in {wall:.1f} s")
     return 0
 
@@ -584,7 +603,7 @@ def cmd_hub(args) -> int:
 
 # ----------------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hil", description="psfb-hil: tendon-robot HIL over CAN")
+    ap = argparse.ArgumentParser(prog="hil", description="psfb-hil: tendon-robot and maglev HIL over CAN")
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     def common(p, out_required=False):
@@ -644,6 +663,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default="tendon-2link-4motor")
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--duration", type=float, default=20.0)
+    p.add_argument("--maglev", default="maglev-zd1",
+                   help="maglev experiment run beside the tendon laws (Ch.6); 'none' skips it")
     p.set_defaults(func=cmd_demo)
     p = sub.add_parser("replay", help="feed a recorded log's sensor frames through a law offline and "
                                        "compare its commands with the recorded ones")

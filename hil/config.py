@@ -29,6 +29,7 @@ from pathlib import Path
 import yaml
 
 from controllers.base import REGISTRY, ControllerModel
+from controllers.maglev import MAGLEV_REGISTRY
 from drivers.channels import Amplifier, Encoder, LoadCell
 from models.trajectory import Trajectory, trajectory_from_dict
 from models.validate import ConfigError, as_float, as_vector, no_extra_keys, require
@@ -195,6 +196,29 @@ class Experiment:
     run: RunSettings
     bus: dict
     raw: dict = field(repr=False, default_factory=dict)
+    kind = "tendon"
+    registry = REGISTRY
+
+    def make_rig_core(self):
+        from virtual_rig.tendon_rig import TendonRigCore
+        return TendonRigCore(self.rig_params(), self.run.period_s, delay_periods=self.run.command_delay_periods,
+                             watchdog_s=self.run.watchdog_s, lockstep=self.run.pacing == "lockstep")
+
+    def make_controller_core(self, law_name: str | None = None):
+        from hil.control_core import TendonControllerCore
+        return TendonControllerCore(self.make_law(law_name), self.controller_codec(), self.run.period_s)
+
+    def summary_line(self, s: dict) -> str:
+        rms = ", ".join(f"{x:.3f}" for x in s["rms_error_deg"])
+        mx = ", ".join(f"{x:.3f}" for x in s["max_error_deg"])
+        return (f"{s['law']}: RMS error [{rms}] deg, max [{mx}] deg, min tension "
+                f"{min(s['min_tension_n']) if s['min_tension_n'] else float('nan'):.2f} N, "
+                f"clamps {s['clamp_counts']}")
+
+    def plot(self, out: Path, res: dict, title: str, truth: dict | None = None) -> list:
+        """The run's PNGs (errors, torques, tensions); the rig's truth is not needed."""
+        from hil.results import plot_results
+        return plot_results(out, res, title)
 
     def rig_params(self):
         from virtual_rig.tendon_plant import TendonRigParams
@@ -234,8 +258,9 @@ class Experiment:
         exp = copy.copy(self)
         exp.run = copy.copy(self.run)
         if controller is not None:
-            if controller not in REGISTRY:
-                raise ConfigError(f"--controller: unknown law {controller!r} (known: {sorted(REGISTRY)})")
+            if controller not in self.registry:
+                raise ConfigError(f"--controller: unknown {self.kind} law {controller!r} "
+                                  f"(known: {sorted(self.registry)})")
             exp.law = controller
         if duration is not None:
             if duration <= 0:
@@ -247,6 +272,49 @@ class Experiment:
                 exp.run.command_delay_periods = 1
         exp.run.validate("run")
         return exp
+
+
+class MaglevExperiment(Experiment):
+    """`kind: maglev` (hil/maglev.py): model is a MaglevModel, hardware a MaglevHardware,
+    trajectory the validated trajectory mapping (each law gets its own GapTrajectory: the
+    start gap is set at reset)."""
+
+    kind = "maglev"
+    registry = MAGLEV_REGISTRY
+
+    def rig_params(self):
+        from virtual_rig.maglev_plant import MaglevRigParams
+        return MaglevRigParams.from_dict(self.rig_dict, where=str(self.rig_path))
+
+    def make_rig_core(self):
+        from virtual_rig.maglev_rig import MaglevRigCore
+        return MaglevRigCore(self.rig_params(), self.run.period_s, delay_periods=self.run.command_delay_periods,
+                             watchdog_s=self.run.watchdog_s, lockstep=self.run.pacing == "lockstep")
+
+    def controller_codec(self, channel: str | None = None):
+        from drivers.maglev import MaglevCodec
+        hw = self.hardware
+        return MaglevCodec(hw.gap, hw.current, hw.amplifier, self.model.l_pm_m, channel=channel)
+
+    def make_law(self, law: str | None = None):
+        from controllers.maglev import make_maglev_controller
+        from models.maglev import GapTrajectory
+        law = law or self.law
+        traj = GapTrajectory.from_dict(self.trajectory, f"{self.path}.trajectory")
+        return make_maglev_controller(law, self.model, self.gains(law), traj, self.run.period_s,
+                                      where=f"{self.controller_path}: laws.{law}")
+
+    def make_controller_core(self, law_name: str | None = None):
+        from hil.maglev import MaglevControllerCore
+        return MaglevControllerCore(self.make_law(law_name), self.controller_codec(), self.run.period_s)
+
+    def summary_line(self, s: dict) -> str:
+        from hil.maglev import summary_line
+        return summary_line(s)
+
+    def plot(self, out: Path, res: dict, title: str, truth: dict | None = None) -> list:
+        from hil.maglev import plot_maglev
+        return plot_maglev(out, res, title, truth, self.model)
 
 
 def deep_merge(base: dict, over: dict) -> dict:
@@ -323,16 +391,30 @@ def _with_overrides(base: dict, exp: dict, key: str, base_path: Path, where: str
     return deep_merge(base, exp[key])
 
 
+def _bus_section(d: dict, where: str) -> dict:
+    bus = d.get("bus", {"interface": "auto"}) or {"interface": "auto"}
+    if not isinstance(bus, dict) or "interface" not in bus:
+        raise ConfigError(f"{where}.bus: expected a mapping with an 'interface' key")
+    return bus
+
+
 def load_experiment(name: str | Path) -> Experiment:
     path = resolve_config_path(name).resolve()
     d = load_experiment_dict(path)
     where = str(path)
     kind = d.get("kind", "tendon")
-    if kind != "tendon":
-        raise ConfigError(f"{where}.kind: unknown rig kind {kind!r} (known: tendon)")
+    if kind not in ("tendon", "maglev"):
+        raise ConfigError(f"{where}.kind: unknown rig kind {kind!r} (known: tendon, maglev)")
     rig_path = (path.parent / require(d, "rig", where, str)).resolve()
     ctrl_path = (path.parent / require(d, "controller_file", where, str)).resolve()
     rig_dict = _with_overrides(load_yaml(rig_path), d, "rig_overrides", rig_path, where)
+    if rig_dict.get("kind", kind) != kind:
+        raise ConfigError(f"{rig_path}: a {rig_dict.get('kind')!r} rig file in a {kind!r} experiment")
+    if kind == "maglev":
+        from hil.maglev import load_maglev_experiment
+        cdict = _with_overrides(load_yaml(ctrl_path), d, "controller_overrides", ctrl_path, where)
+        run = RunSettings.from_dict(d.get("run", {}) or {}, f"{where}.run")
+        return load_maglev_experiment(path, d, rig_dict, cdict, ctrl_path, rig_path, run, _bus_section(d, where))
     tend = rig_dict.get("tendons")
     if isinstance(tend, dict) and isinstance(tend.get("tendon_curve"), str):
         # a calibrated curve replaces the rig's s2, s3 (the rig's other tendon keys stay)
@@ -351,9 +433,7 @@ def load_experiment(name: str | Path) -> Experiment:
         raise ConfigError(f"{where}.controller: unknown law {law!r} (known: {sorted(REGISTRY)})")
     traj = trajectory_from_dict(require(d, "trajectory", where, dict), model.n, f"{where}.trajectory")
     run = RunSettings.from_dict(d.get("run", {}) or {}, f"{where}.run")
-    bus = d.get("bus", {"interface": "auto"}) or {"interface": "auto"}
-    if not isinstance(bus, dict) or "interface" not in bus:
-        raise ConfigError(f"{where}.bus: expected a mapping with an 'interface' key")
+    bus = _bus_section(d, where)
     exp = Experiment(path=path, name=str(d.get("name", path.stem)), rig_path=rig_path, rig_dict=rig_dict,
                      controller_path=ctrl_path, law=law, laws=laws, model=model, hardware=hardware,
                      trajectory=traj, run=run, bus=dict(bus), raw=d)

@@ -4,17 +4,10 @@ so a lock-step bus run of the same config produces identical results."""
 from __future__ import annotations
 
 from hil.config import Experiment
-from hil.control_core import TendonControllerCore
-from virtual_rig.tendon_rig import TendonRigCore
 
 
 def make_cores(exp: Experiment, law_name: str | None = None):
-    params = exp.rig_params()
-    rig = TendonRigCore(params, exp.run.period_s, delay_periods=exp.run.command_delay_periods,
-                        watchdog_s=exp.run.watchdog_s, lockstep=exp.run.pacing == "lockstep")
-    codec = exp.controller_codec()
-    ctrl = TendonControllerCore(exp.make_law(law_name), codec, exp.run.period_s)
-    return rig, ctrl
+    return exp.make_rig_core(), exp.make_controller_core(law_name)
 
 
 def n_periods(exp: Experiment) -> int:

@@ -1,0 +1,151 @@
+"""What every virtual rig core shares: the amplifier side of the bus protocol.
+
+Enable handshake (CTRL_AmpEnable, ClearFault), controller heartbeat (CTRL_Status), the
+command set of a period (all command messages of the layout with one alive counter, the
+counter of the sensor set they answer), the command watchdog (`watchdog_s` of periods
+without a valid command latch the amplifiers at zero until ClearFault) and the period
+bookkeeping of both pacing orders. No I/O: the bus node (virtual_rig/node.py) and the
+offline loop (hil/offline.py) drive it. A rig kind adds its plant, its sensor frames, its
+status flags and what an amplifier code does (`integrate`).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.canio import new_transport_counts, transport_summary
+
+RIG_STATES = {"INIT": 0, "WAITING": 1, "RUNNING": 2, "DONE": 3, "FAULT": 4}
+
+
+class RigCoreBase:
+    def __init__(self, codec, n_axes: int, period_s: float, delay_periods: int = 1,
+                 watchdog_s: float = 0.05, lockstep: bool = True):
+        self.codec = codec
+        self.n_axes = int(n_axes)
+        self.T = float(period_s)
+        self.delay = int(delay_periods)
+        self.watchdog_periods = max(1, int(round(watchdog_s / self.T)))
+        self.lockstep = lockstep
+        self.k = 0
+        m = self.n_axes
+        self.enabled = np.zeros(m, dtype=bool)
+        self.latest = np.zeros(m, dtype=int)          # set-point codes, most recent valid command
+        self.applied = np.zeros(m, dtype=int)
+        self.clamped = np.zeros(m, dtype=bool)
+        self.clamp_counts = np.zeros(m, dtype=int)
+        self.got_command = False
+        self.missed = 0
+        self.watchdog_tripped = False
+        self.watchdog_trips = 0
+        self.missed_command_periods = 0
+        self._cmd_parts: dict[str, dict] = {}
+        self._cmd_counter: int | None = None
+        self.counts = {"ok": 0, "crc": 0, "dlc": 0, "unknown_id": 0, "stale_command": 0}
+        self.controller_state: int | None = None
+        self.transport = new_transport_counts()                         # filled by the bus node
+        self.enable_seen = False
+
+    # ------------------------------------------------------------------ frames out
+    def status_values(self, state: str) -> dict:
+        vals = {"State": RIG_STATES[state], "Pacing": int(self.lockstep),
+                "WatchdogTripped": int(self.watchdog_tripped)}
+        for i in range(self.n_axes):
+            vals[f"Enabled_{i + 1}"] = int(self.enabled[i])
+            vals[f"Clamped_{i + 1}"] = int(self.clamped[i])
+        return vals
+
+    def status_frame(self, state: str):
+        return self.codec.message("RIG_Status", self.status_values(state), self.k & 0xF)
+
+    # ------------------------------------------------------------------ frames in
+    def handle(self, msg) -> bool:
+        """Take one received frame. True when a complete command set for this period arrived."""
+        dec = self.codec.frames.decode(msg.arbitration_id, bytes(msg.data))
+        if dec is None:
+            self.counts["unknown_id"] += 1
+            return False
+        if dec.status != "ok":
+            self.counts[dec.status] += 1
+            return False
+        self.counts["ok"] += 1
+        if dec.name == "CTRL_AmpEnable":
+            self.enable_seen = True
+            for i in range(self.n_axes):
+                self.enabled[i] = bool(dec.values[f"Enable_{i + 1}"])
+            if dec.values["ClearFault"]:
+                self.watchdog_tripped = False
+                self.missed = 0
+            return False
+        if dec.name == "CTRL_Status":
+            self.controller_state = int(dec.values["State"])
+            return False
+        if dec.name not in self.codec.layout.command_messages:
+            return False
+        if self._cmd_counter is not None and dec.counter != self._cmd_counter:
+            self._cmd_parts = {}
+        self._cmd_counter = dec.counter
+        self._cmd_parts[dec.name] = dec.values
+        if len(self._cmd_parts) < len(self.codec.layout.command_messages):
+            return False
+        parts, self._cmd_parts, self._cmd_counter = self._cmd_parts, {}, None
+        if dec.counter != (self.k & 0xF):
+            self.counts["stale_command"] += 1
+            return False
+        self.latest = np.array(self.codec.command_codes(parts), dtype=int)
+        self.got_command = True
+        return True
+
+    @property
+    def output_on(self) -> np.ndarray:
+        """Per axis: the amplifier drives its set-point (enabled, watchdog not tripped)."""
+        return self.enabled & (not self.watchdog_tripped)
+
+    # ------------------------------------------------------------------ periods
+    def integrate(self) -> None:
+        """Integrate [t_k, t_k+1] with the applied (held) command; k is not advanced."""
+        raise NotImplementedError
+
+    def advance(self) -> None:
+        """Integrate [t_k, t_k+1] and move to period k+1 (lock-step and offline order:
+        the command accounting of period k, then the integration)."""
+        self._account()
+        if self.delay == 0:
+            self.applied = self.latest.copy()
+        self.integrate()
+        self._close()
+
+    def close_period(self) -> None:
+        """Real-time order (command_delay_periods 1): `integrate()` ran right after the
+        period's sensor frames went out (the output over [t_k, t_k+1] is the command of
+        period k-1, already known), so the state of t_k+1 is ready at the next deadline;
+        this, at the deadline, does the command accounting of period k and moves on.
+        A watchdog trip found here acts from t_k+1 on: causal, as on a real amplifier."""
+        if self.delay != 1:
+            raise ValueError("the real-time order needs command_delay_periods: 1")
+        self._account()
+        self._close()
+
+    def _account(self) -> None:
+        if self.got_command:
+            self.missed = 0
+        else:
+            self.missed += 1
+            self.missed_command_periods += 1
+            if self.missed >= self.watchdog_periods and not self.watchdog_tripped:
+                self.watchdog_tripped = True           # latched until CTRL_AmpEnable.ClearFault
+                self.watchdog_trips += 1
+                self.latest[:] = 0
+                self.applied[:] = 0
+
+    def _close(self) -> None:
+        if self.delay == 1:
+            self.applied = self.latest.copy()
+        self.got_command = False
+        self.k += 1
+
+    def summary(self) -> dict:
+        return {"periods": self.k, "frames": dict(self.counts),
+                "missed_command_periods": int(self.missed_command_periods),
+                "watchdog_trips": int(self.watchdog_trips),
+                "amp_clamp_counts": self.clamp_counts.tolist(),
+                "transport": transport_summary(self.transport)}
