@@ -1,0 +1,296 @@
+"""The maglev rig (Ch.6): flux model, plant, codecs, the law's identities (6.18) and (6.31),
+sampled tracking, saturation, watchdog, configs, and a lock-step bus run equal to offline."""
+import copy
+import json
+import math
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from conftest import ROOT
+from controllers.maglev import MaglevMeasurement
+from drivers.maglev import GAP_ABOVE, GAP_BELOW, CurrentSensor, GapSensor, VoltageAmplifier
+from hil.bus import MULTICAST_BUS, in_private_netns, private_netns_works
+from hil.config import load_experiment
+from hil.offline import run_offline
+from models.maglev import (backemf_factor, flux_constant, flux_linkage, force, inductance,
+                           zero_power_gap)
+from virtual_rig.maglev_plant import MaglevPlant
+
+C = flux_constant(200, 9e-4)
+
+
+def test_flux_model_is_energy_consistent():
+    """F = -dW'/dz with W' = integral lambda di, L = dlambda/di, B = dlambda/dz = -dF/di."""
+    z, i, h = 0.0122, 13.1, 1e-7
+
+    def coenergy(z, i):       # integral_0^i lambda(z, j) dj, by quadrature of (6.5)
+        js = np.linspace(0.0, i, 2001)
+        return np.trapezoid([flux_linkage(z, j, C) for j in js], js)
+    f_num = -(coenergy(z + h, i) - coenergy(z - h, i)) / (2 * h)
+    assert f_num == pytest.approx(force(z, i, C), rel=1e-6)
+    assert (flux_linkage(z, i + 1e-4, C) - flux_linkage(z, i - 1e-4, C)) / 2e-4 == pytest.approx(inductance(z, C))
+    assert (flux_linkage(z + h, i, C) - flux_linkage(z - h, i, C)) / (2 * h) == pytest.approx(backemf_factor(z, i, C), rel=1e-6)
+    dfdi = (force(z, i + 1e-4, C) - force(z, i - 1e-4, C)) / 2e-4
+    assert backemf_factor(z, i, C) == pytest.approx(-dfdi, rel=1e-6)          # reciprocity
+    # Table 6.1: the PM alone carries 5 kg at 12.0 mm (the thesis's trajectories end at 12.2)
+    assert zero_power_gap(5.0, C, 12.5) == pytest.approx(0.012005, abs=1e-6)
+
+
+def test_plant_rk4_matches_solve_ivp():
+    exp = load_experiment("maglev-zd1")
+    p = exp.rig_params()
+    p.initial_gap_m = 0.0121
+    plant = MaglevPlant(p)
+    x0 = list(plant.x)
+    v = 0.05
+    for _ in range(100):                               # 0.1 s, no contact (open loop: unstable)
+        plant.step(v, 0.001)
+    assert p.l_pm_m < plant.x[0] < p.stop_gap_m
+
+    def f(t, x):
+        return plant.deriv(t, x[0], x[1], x[2], v)
+    ref = solve_ivp(f, (0, 0.1), x0, method="DOP853", rtol=1e-11, atol=1e-13).y[:, -1]
+    assert np.allclose(plant.x, ref, rtol=1e-7, atol=1e-10)
+
+
+def test_sensor_and_amplifier_codes():
+    g = GapSensor()
+    assert g.code(0.0092)[0] * g.lsb_m == pytest.approx(0.0092, abs=g.lsb_m / 2)
+    assert g.code(0.0)[1] == GAP_BELOW and g.code(0.0201)[1] == GAP_ABOVE
+    c = CurrentSensor()
+    assert c.to_amps(c.code(-3.21)[0]) == pytest.approx(-3.21) and c.code(30.0) == (25000, True)
+    a = VoltageAmplifier()
+    assert a.code(60.0) == (9600, True) and a.code(float("nan")) == (0, True)
+    assert a.voltage(a.code(-12.345)[0])[0] == pytest.approx(-12.345, abs=0.0025)
+
+
+def _law_and_plant(exp, disturbance_n=0.0):
+    params = exp.rig_params()
+    if disturbance_n:
+        params.disturbance.kind, params.disturbance.amplitude_n = "step", disturbance_n
+    plant = MaglevPlant(params)
+    law = exp.make_law()
+    law.reset(MaglevMeasurement(t=0.0, z=plant.x[0], i_c=plant.coil_current()))
+    return law, plant, params
+
+
+def _excitation(t):
+    """Added to the law's voltage in the (6.31) test: (6.31) holds for any v, and a moving
+    eta_u makes its left side large (the law alone holds eta_u nearly constant)."""
+    return 0.5 * math.sin(31.0 * t)
+
+
+def _closed_loop(exp, t_end, disturbance_n=0.0, excite=lambda t: 0.0):
+    """Plant and the continuous-time law (p' = -a p + b e, v from `output`) integrated together."""
+    law, plant, params = _law_and_plant(exp, disturbance_n)
+
+    def rhs(t, x):
+        z, zd, lam, p = x
+        ic = plant.coil_current([z, zd, lam])
+        out = law.output(t, z, ic, p)
+        dz, dzd, dlam = plant.deriv(t, z, zd, lam, out["v"] + excite(t))
+        return [dz, dzd, dlam, law.filter_rate(out["e"], p)]
+    sol = solve_ivp(rhs, (0.0, t_end), [*plant.x, law.p], method="Radau", rtol=1e-10, atol=1e-12,
+                    dense_output=True)
+    assert sol.success
+    return law, plant, params, sol
+
+
+def _terms(law, plant, params, x, t, true_lb: bool):
+    """Every signal of (6.16)-(6.33) at state x (true L(z), B(z, i), R of the plant if true_lb)."""
+    z, zd, lam, p = x
+    i = plant.current([z, zd, lam])
+    ic = i - params.i_pm_a
+    if true_lb:
+        law = copy.copy(law)
+        law.model = copy.copy(law.model)
+        law.model.inductance_h = inductance(z, plant.c)
+        law.model.backemf_v_s_per_m = backemf_factor(z, i, plant.c)
+        law.model.resistance_ohm = params.resistance_ohm
+    out = law.output(t, z, ic, p)
+    assert not out["ud_clipped"] and abs(ic) < law.s * params.i_pm_a
+    eta = out["zeta"] - zd                                    # (6.16): e' + a1 e + a2 e_f
+    out.update(eta=eta, i=i, ic=ic, z=z, zdot=zd, L=law.model.inductance_h, B=law.model.backemf_v_s_per_m)
+    return out
+
+
+@pytest.mark.parametrize("w1_form, holds", [("derived", True), ("printed", False)])
+def test_open_loop_current_error_identity_6_31(w1_form, holds):
+    """L eta_u' = 2 i v + W_1 phi_1 + Omega_0 - phi(z) eta  (6.31) along a simulated
+    trajectory, with W_1 phi_1 as derived in controllers/maglev.py (and not as printed)."""
+    exp = load_experiment("maglev-zd2")
+    law, plant, params, sol = _closed_loop(exp, 2.0, excite=_excitation)
+    h = 1e-6
+    k, Ks = law.k, law.Ks
+    residual, lhs_size = [], []
+    for t in np.linspace(0.3, 2.0, 60):
+        tm = _terms(law, plant, params, sol.sol(t), t, True)
+        eta_u = lambda tt: _terms(law, plant, params, sol.sol(tt), tt, True)["eta_u"]   # noqa: E731
+        lhs = tm["L"] * (eta_u(t + h) - eta_u(t - h)) / (2 * h)
+        z, i, L, B = tm["z"], tm["i"], tm["L"], tm["B"]
+        omega0 = (2 * i * B + L * z * z * Ks * (k * k + 1) + 1 / z ** 2 + L * 2 * z * tm["w"]) * tm["eta"]   # (6.33)
+        # the voltage applied at this instant: (6.35) with the controller's estimates + excitation
+        v = law.output(t, z, tm["ic"], sol.sol(t)[3])["v"] + _excitation(t)
+        law_w1 = copy.copy(law)
+        law_w1.w1_form = w1_form
+        w1 = _terms(law_w1, plant, params, sol.sol(t), t, True)["W1phi1_hat"]
+        rhs = 2 * i * v + w1 + omega0 - tm["eta"] / z ** 2
+        residual.append(abs(lhs - rhs))
+        lhs_size.append(abs(lhs))
+    ratio = max(residual) / max(lhs_size)
+    print(f"(6.31) {w1_form}: max residual {max(residual):.3g}, max |L eta_u'| {max(lhs_size):.3g}, ratio {ratio:.3g}")
+    if holds:
+        assert ratio < 1e-5
+    else:
+        assert ratio > 1e-3
+
+
+@pytest.mark.parametrize("fd_n", [0.0, 3.0])
+def test_open_loop_mechanical_identity_6_18(fd_n):
+    """M eta' = M (z_d'' - g) + chi - M k a2 eta + phi(z) u  (6.18) with
+    chi = M a1 (eta - a1 e - a2 e_f) + M a2 (-a3 e_f + a2 e) - F_d/(N^2 mu0 S): the print's
+    (6.19) has +F_d, a sign slip (6.7) contradicts; with F_d = 3 N only the minus holds."""
+    exp = load_experiment("maglev-zd1")
+    law, plant, params, sol = _closed_loop(exp, 1.5, disturbance_n=fd_n)
+    M = params.mass_kg / plant.c
+    a1, a2, a3, k = law.a1, law.a2, law.a3, law.k
+    h = 1e-6
+    for t in np.linspace(0.3, 1.5, 25):
+        tm = _terms(law, plant, params, sol.sol(t), t, False)
+        eta = lambda tt: _terms(law, plant, params, sol.sol(tt), tt, False)["eta"]     # noqa: E731
+        lhs = M * (eta(t + h) - eta(t - h)) / (2 * h)
+        zd2 = law.traj.eval(t)[2]
+        e, ef = tm["e"], tm["e_f"]
+        chi = M * a1 * (tm["eta"] - a1 * e - a2 * ef) + M * a2 * (-a3 * ef + a2 * e) - fd_n / plant.c
+        rhs = M * (zd2 - params.g) + chi - M * k * a2 * tm["eta"] + tm["i"] ** 2 / tm["z"] ** 2
+        assert lhs == pytest.approx(rhs, rel=1e-6, abs=1e-3 * M * params.g * 1e-3)
+        if fd_n:
+            assert abs(lhs - (rhs + 2 * fd_n / plant.c)) > 1.0      # the printed sign does not hold
+
+
+def test_filter_is_discretised_exactly():
+    """The velocity-free filter is stiff (a T >> 2: forward Euler would diverge); the sampled
+    law's step equals the exact solution of p' = -a p + b e for e held over the period."""
+    exp = load_experiment("maglev-zd1")
+    law = exp.make_law()
+    T = exp.run.period_s
+    assert law.a * T > 2.0
+    law.reset(MaglevMeasurement(t=0.0, z=0.018, i_c=0.0))
+    e_held = law.traj.eval(0.0)[0] - 0.0175
+    p0 = law.p
+    law.step(0.0, MaglevMeasurement(t=0.0, z=0.0175, i_c=0.0))
+    ref = solve_ivp(lambda t, p: [law.filter_rate(e_held, p[0])], (0, T), [p0], method="Radau",
+                    rtol=1e-12, atol=1e-14).y[0, -1]
+    assert law.p == pytest.approx(ref, rel=1e-7)
+
+
+@pytest.mark.parametrize("config", ["maglev-zd1", "maglev-zd2"])
+def test_sampled_law_tracks_both_trajectories(config):
+    exp = load_experiment(config).with_overrides(duration=10.0)
+    rig, ctrl = run_offline(exp)
+    s = ctrl.summary()
+    assert s["rms_error_after_5s_m"] < 2e-5 and s["max_error_after_5s_m"] < 5e-5
+    assert s["law_saturation_periods"] == {"ud_clipped_low": 0, "ud_clipped_high": 0, "ic_saturated": 0}
+    assert s["clamp_counts"] == [0] and s["lost_periods"] == 0
+    assert not rig.plant.at_magnet() and not rig.plant.on_stop()
+
+
+def test_printed_gains_do_not_lift_the_body():
+    """Sec. 6.4's k = 3.1, K_s = 8, a1 = 2 in SI units: no stiffness, the body stays down."""
+    exp = load_experiment("maglev-zd1").with_overrides(duration=5.0)
+    exp.laws = {exp.law: {"k": 3.1, "K_s": 8, "K_u": 1.5, "alpha_1": 2, "alpha_2": 0.43, "alpha_3": 0.05}}
+    rig, ctrl = run_offline(exp)
+    assert abs(ctrl.results()["e"][-1]) > 3e-3           # 12.2 mm wanted, still near the 18 mm stop
+
+
+def test_mass_estimate_error_leaves_the_predicted_offset():
+    """Static offset of an M^ error (docs/maglev.md): e = -M~ g a/(K_s (a3 + k^2 a1))."""
+    exp = load_experiment("maglev-zd1").with_overrides(duration=8.0)
+    exp.model = copy.copy(exp.model)
+    exp.model.mass_kg *= 1.1
+    rig, ctrl = run_offline(exp)
+    law = ctrl.law
+    Mt = (5.0 - exp.model.mass_kg) / exp.model.c
+    pred = -Mt * exp.model.g * law.a / (law.Ks * (law.a3 + law.k ** 2 * law.a1))
+    e = ctrl.results()["e"][-1000:].mean()
+    assert e == pytest.approx(pred, rel=0.05)
+
+
+def test_watchdog_drops_the_voltage_and_the_body_leaves_the_set_point():
+    """Commands stop at 4 s: after watchdog_s the amplifier outputs 0 V (latched); the PM
+    keeps pulling and the unstable equilibrium is lost: the body ends on a contact."""
+    exp = load_experiment("maglev-zd1").with_overrides(duration=4.0)
+    rig, ctrl = run_offline(exp)
+    assert not rig.plant.at_magnet() and not rig.plant.on_stop()
+    for _ in range(3000):                             # 3 s without any command
+        rig.sensor_frames()
+        rig.advance()
+    assert rig.watchdog_tripped and rig.watchdog_trips == 1
+    tr = rig.truth()
+    after = tr["t"] >= 4.0 + exp.run.watchdog_s + 2 * exp.run.period_s
+    assert np.all(tr["v"][after] == 0.0) and not tr["amp_on"][after].any()
+    assert rig.plant.at_magnet() or rig.plant.on_stop()
+    st = rig.codec.frames.decode(rig.status_frame("RUNNING").arbitration_id, bytes(rig.status_frame("RUNNING").data))
+    assert st.values["WatchdogTripped"] == 1 and (st.values["AtMagnet"] or st.values["OnStop"])
+
+
+BAD = [
+    ("rig_overrides", {"mechanics": {"mass_kg": -5}}, "mass_kg: must be > 0"),
+    ("rig_overrides", {"stops": {"lower_gap_m": 0.002}}, "lower_gap_m"),
+    ("rig_overrides", {"magnet": {"colour": "red"}}, "colour"),
+    ("controller_overrides", {"model": {"resistance_ohm": "x"}}, "resistance_ohm"),
+    ("controller_overrides", {"laws": {"maglev-psfb": {"ic_limit_fraction": 1.2}}}, "ic_limit_fraction"),
+    ("controller", "pid", "unknown maglev law"),
+    ("trajectory", {"kind": "zd3"}, "zd1 or zd2"),
+]
+
+
+@pytest.mark.parametrize("key, value, text", BAD)
+def test_bad_maglev_configs_give_one_line_and_exit_2(tmp_path, key, value, text):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(json.dumps({"base": str(ROOT / "configs" / "maglev-zd1.yaml"), key: value}))
+    r = subprocess.run([sys.executable, "-m", "hil", "sim", "--config", str(cfg), "--out", str(tmp_path / "o"),
+                        "--duration", "0.05", "--no-plot"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hil: error:") and text in lines[0], r.stderr
+
+
+def test_tendon_only_commands_refuse_maglev_in_one_line(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "hil", "analyze", "maglev-zd1"], capture_output=True, text=True,
+                       cwd=ROOT, timeout=120)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "tendon rigs only" in r.stderr
+
+
+needs_netns = pytest.mark.skipif(not (shutil.which("unshare") and shutil.which("ip") and private_netns_works()),
+                                 reason="needs unprivileged user+network namespaces")
+
+
+@pytest.mark.netns
+@needs_netns
+def test_lockstep_bus_run_equals_offline(tmp_path):
+    """rig and controller as two processes over udp_multicast (private netns), lock-step:
+    the same periods, bit for bit, as the offline loop; every frame logged and decodable."""
+    out = tmp_path / "bus"
+    cmd = in_private_netns([sys.executable, "-m", "hil", "run", "--config", "maglev-zd2", "--duration", "3",
+                            "--out", str(out), "--bus-json", json.dumps(MULTICAST_BUS)])
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    bus = dict(np.load(out / "results.npz"))
+    rig, ctrl = run_offline(load_experiment("maglev-zd2").with_overrides(duration=3.0))
+    off = ctrl.results()
+    for key in ("z", "e", "i_c", "v", "u_d"):
+        assert np.array_equal(bus[key], off[key]), key
+    s = json.loads((out / "summary.json").read_text())
+    assert s["rig"]["missed_command_periods"] == 0 and s["lost_periods"] == 0
+    assert s["sensor_frames"]["crc"] == 0 and s["sensor_frames"]["incomplete_sets"] == 0
+    assert (out / "parameters.png").exists() and (out / "gap.png").exists()
+    r2 = subprocess.run([sys.executable, "-m", "cantools", "decode", str(ROOT / "dbc" / "maglev.dbc")],
+                        stdin=open(out / "frames.log"), capture_output=True, text=True, timeout=120)
+    assert "RIG_GapSensor(" in r2.stdout and "CTRL_CoilVoltage(" in r2.stdout and "Unknown" not in r2.stdout
+    assert math.isfinite(s["rms_error_m"])
