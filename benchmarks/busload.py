@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-from hil.busload import tendon_busload
+from hil.busload import experiment_busload
 from hil.config import load_experiment, packaged_configs_dir
 
 
@@ -27,14 +27,15 @@ def main() -> int:
         exp = load_experiment(path)
         if exp.raw.get("continuous") is not None:
             continue
-        rows, load = tendon_busload(exp.model.n, exp.model.m, exp.run.period_s, int(args.bitrate))
+        rows, load = experiment_busload(exp, int(args.bitrate))
+        n, m = (exp.model.n, exp.model.m) if exp.kind == "tendon" else ("-", "-")
         fps = sum(r[3] for r in rows)
         bits = sum(r[4] for r in rows)
         periodic = sum(r[2] for r in rows if abs(r[3] - 1 / exp.run.period_s) < 1e-9)
         fixed = bits - periodic / exp.run.period_s
         max100 = (args.bitrate - fixed) / periodic
         max60 = (0.6 * args.bitrate - fixed) / periodic
-        print(f"{path.stem:<36} {exp.model.n:>2} {exp.model.m:>2} {1 / exp.run.period_s:>6g}H {fps:>9.0f} "
+        print(f"{path.stem:<36} {n:>2} {m:>2} {1 / exp.run.period_s:>6g}H {fps:>9.0f} "
               f"{bits / 1e3:>8.1f} {100 * load:>6.1f}% {max100:>13.0f}Hz {max60:>6.0f}Hz")
     return 0
 

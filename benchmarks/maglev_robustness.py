@@ -3,7 +3,8 @@
 Each row: offline sampled run (rig + law at 1 kHz, sensor noise, the shipped rig) of the
 z_d1 (or --trajectory zd2) experiment with one of M^, L^, R^, B^ (or all together) scaled by
 the factor, for each gain set. Prints RMS and max gap error after 5 s, the final gap, and
-how often a saturation acted. `python benchmarks/maglev_robustness.py [--duration 12]`.
+how often a saturation acted. `python benchmarks/maglev_robustness.py [--duration 12]`; the gain study:
+`python benchmarks/maglev_robustness.py --nominal-only --gains printed printed-k1e4 printed-k2e4 printed-k1e5 shipped stiff`.
 """
 from __future__ import annotations
 
@@ -19,9 +20,15 @@ from hil.config import load_experiment  # noqa: E402
 from hil.offline import run_offline  # noqa: E402
 
 ATTR = {"M": "mass_kg", "L": "inductance_h", "R": "resistance_ohm", "B": "backemf_v_s_per_m"}
+PRINTED = {"k": 3.1, "K_s": 8.0, "K_u": 1.5, "alpha_1": 2.0, "alpha_2": 0.43, "alpha_3": 0.05}   # Sec. 6.4
 GAIN_SETS = {
     "shipped": {},                                          # configs/controllers/maglev.yaml
     "stiff": {"alpha_1": 470.0},                            # docs/maglev.md: 0.1 mm at M^ +-20 %
+    # the gain study of docs/maglev.md section 5 (run with --nominal-only)
+    "printed": PRINTED,
+    "printed-k1e4": {**PRINTED, "k": 1e4},
+    "printed-k2e4": {**PRINTED, "k": 2e4},
+    "printed-k1e5": {**PRINTED, "k": 1e5},
 }
 
 
@@ -43,14 +50,15 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--trajectory", default="zd1", choices=("zd1", "zd2"))
     ap.add_argument("--duration", type=float, default=12.0)
-    ap.add_argument("--gains", nargs="+", default=list(GAIN_SETS), choices=list(GAIN_SETS))
+    ap.add_argument("--gains", nargs="+", default=["shipped", "stiff"], choices=list(GAIN_SETS))
+    ap.add_argument("--nominal-only", action="store_true", help="exact estimates only (the gain study)")
     args = ap.parse_args()
     config = f"maglev-{args.trajectory}"
     scales = [{}]
-    for k in ATTR:
+    for k in ([] if args.nominal_only else ATTR):
         for f in (0.8, 0.9, 1.1, 1.2):
             scales.append({k: f})
-    for f in (0.8, 0.9, 1.1, 1.2):
+    for f in ([] if args.nominal_only else (0.8, 0.9, 1.1, 1.2)):
         scales.append({k: f for k in ATTR})
     jobs = [(config, args.duration, gname, sc) for gname in args.gains for sc in scales]
     with Pool(2) as pool:

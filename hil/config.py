@@ -259,7 +259,7 @@ class Experiment:
         exp.run = copy.copy(self.run)
         if controller is not None:
             if controller not in self.registry:
-                raise ConfigError(f"--controller: unknown {self.kind} law {controller!r} "
+                raise ConfigError(f"--controller: unknown law {controller!r} for the {self.kind} rig "
                                   f"(known: {sorted(self.registry)})")
             exp.law = controller
         if duration is not None:

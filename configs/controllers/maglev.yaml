@@ -23,7 +23,7 @@ laws:
     # lifted; k sized as (6.30) asks (k m2 = 1 + k_n1 (rho1^2 + rho2^2 + rho3^2), rho1 = m2
     # max(a1, a2): k_n1 = 0.02 gives k ~ 2e4) with the printed K_s, a1 tracks, but with a
     # static stiffness of only c K_s k a1/a2 = 34 N/m. K_s and a1 are raised so that the
-    # closed loop is m s^2 + D s + P with D = c K_s k/a2 = 21 N s/m, P = a1 D = 840 N/m at
+    # closed loop is about m s^2 + D s + P with D = c K_s k/a2 = 210 N s/m, P = a1 D = 8400 N/m at
     # 1 kHz (docs/maglev.md "Gains"); k, K_u, a2, a3 are the printed/sized values.
     k: 2.0e4
     K_s: 100.0
