@@ -169,3 +169,91 @@ class SetAssembler:
         vals = self.pending
         self.pending, self.pending_counter = {}, None
         return vals
+
+
+FRAME_CLASSES = ("ok", "crc", "dlc", "unknown_id", "repeated", "out_of_range", "implausible")
+
+
+class FrameClassifier:
+    """Receiver-side E2E supervision: puts every received frame in exactly one class of
+    FRAME_CLASSES and counts frames lost from the alive-counter gaps (issue 6).
+
+    unknown_id    no message of the DBC has this id (or it is one of our own: `ignore`)
+    dlc, crc      wrong length / E2E profile 2 CRC mismatch (MessageCodec.decode)
+    repeated      same alive counter as this message's previous frame with a valid CRC
+    out_of_range  a signal's physical value outside its DBC [min|max]
+    implausible   a signal moved more than `step_limits[(message, signal)]` raw counts per
+                  period (times the counter distance) since this message's last accepted frame (e.g. an encoder jump no motor can make
+                  in one period); `wrap_bits` for counters that wrap on the wire
+    ok            everything else
+    `lost` adds (counter gap - 1) whenever a frame with a valid CRC skips counters of its
+    message: frames never received (or received with a broken CRC).
+    Only ok frames are passed on; the last accepted frame stays the reference, so a glitch
+    is rejected and the next good frame accepted."""
+
+    def __init__(self, frames: FrameSet, step_limits: dict | None = None, ignore: set[int] = frozenset()):
+        self.frames = frames
+        self.step_limits = dict(step_limits or {})          # (msg, sig) -> (max_delta_raw, wrap_bits|None)
+        self.ignore = set(ignore)
+        self.counts = {c: 0 for c in FRAME_CLASSES}
+        self.lost = 0
+        self.by_message: dict[str, dict] = {}
+        self._last: dict[str, Decoded] = {}        # last accepted (ok) frame per message
+        self._seen: dict[str, int] = {}            # last alive counter with a valid CRC per message
+        self._ranges = {}
+        for name, codec in frames.by_name.items():
+            self._ranges[name] = [(s.name, s.scale, s.offset, s.minimum, s.maximum) for s in codec.msg.signals
+                                  if s.name not in ("CRC", "Counter") and s.minimum is not None
+                                  and s.maximum is not None]
+
+    @property
+    def errors(self) -> int:
+        return sum(v for k, v in self.counts.items() if k != "ok")
+
+    def _count(self, name: str | None, cls: str) -> str:
+        self.counts[cls] += 1
+        if name is not None:
+            d = self.by_message.setdefault(name, {})
+            d[cls] = d.get(cls, 0) + 1
+        return cls
+
+    def classify(self, arbitration_id: int, data: bytes) -> tuple[str, Decoded | None]:
+        if arbitration_id in self.ignore:
+            return self._count(None, "unknown_id"), None
+        dec = self.frames.decode(arbitration_id, data)
+        if dec is None:
+            return self._count(None, "unknown_id"), None
+        if dec.status != "ok":
+            return self._count(dec.name, dec.status), dec
+        codec = self.frames.by_name[dec.name]
+        last = self._last.get(dec.name)
+        has_counter = "Counter" in codec.signal_names
+        if has_counter:
+            seen = self._seen.get(dec.name)
+            self._seen[dec.name] = dec.counter
+            if seen is not None:
+                if dec.counter == seen:
+                    return self._count(dec.name, "repeated"), dec
+                self.lost += ((dec.counter - seen) & 0xF) - 1
+        for sig, scale, offset, lo, hi in self._ranges[dec.name]:
+            phys = dec.values[sig] * scale + offset
+            if phys < lo - 1e-9 * max(1.0, abs(lo)) or phys > hi + 1e-9 * max(1.0, abs(hi)):
+                return self._count(dec.name, "out_of_range"), dec
+        if last is not None:
+            periods = ((dec.counter - last.counter) & 0xF) or 16 if has_counter else 1
+            for (msg, sig), (limit, wrap) in self.step_limits.items():
+                if msg != dec.name:
+                    continue
+                limit = limit * periods           # frames lost in between: the signal had longer to move
+                step = dec.values[sig] - last.values[sig]
+                if wrap:
+                    half = 1 << (wrap - 1)
+                    step = ((step + half) % (1 << wrap)) - half
+                if abs(step) > limit:
+                    return self._count(dec.name, "implausible"), dec
+        self._last[dec.name] = dec
+        return self._count(dec.name, "ok"), dec
+
+    def summary(self) -> dict:
+        return {"classes": dict(self.counts), "lost_frames": int(self.lost),
+                "by_message": {k: dict(v) for k, v in sorted(self.by_message.items())}}

@@ -1,7 +1,8 @@
 """`hil` command line: sim, rig, control, run, busload, analyze, demo, hub.
 
 Exit codes: 0 ok, 2 configuration error, 3 bus/node error, 4 a continuous run diverged
-(or `analyze --strict` found an unstable loop),
+(or `analyze --strict` found an unstable loop), 5 the controller stopped on a latched fault
+(docs/safety.md),
 130 interrupted.
 Every user-caused error prints one line `hil: error: ...`; results and frame logs
 written up to that point are kept (files are flushed and closed in `finally`).
@@ -59,6 +60,10 @@ def _explicit_bus(args) -> dict | None:
 
 def _bus_cfg(args, exp) -> dict:
     return _explicit_bus(args) or resolve_auto(exp.bus)
+
+
+class FaultStop(Exception):
+    """A run ended on a latched fault of the controller's supervisor (exit code 5)."""
 
 
 def tendon_only(exp, command: str):
@@ -195,7 +200,8 @@ def cmd_rig(args) -> int:
             np.savez(out / "rig_truth.npz", **core.truth())
             np.savez(out / "rig_timing.npz", **timing.arrays(core.k))
             summ = core.summary()
-            summ["ended"] = ended_text(err)
+            summ["ended"] = ("controller safe stop (its supervisor latched a fault)"
+                             if core.controller_stopped and err is None else ended_text(err))
             summ.update({"realtime": rt_got, "wall_s": time.monotonic() - wall0, "cpu_s": _cpu_s() - cpu0})
             (out / "rig.json").write_text(json.dumps(summ, indent=2) + "\n")
     return 0
@@ -249,6 +255,8 @@ def cmd_control(args) -> int:
         bus.shutdown()
         log.close()
         would_log.close()
+        if ended == "fault":
+            ended = f"fault: {core.sup.fault}: {core.sup.reason}"
         if out is not None:
             summary = core.summary()
             summary.update({"config": str(exp.path), "mode": "dry-run" if dry else "bus",
@@ -264,6 +272,9 @@ def cmd_control(args) -> int:
             if len(res["t"]) and not args.no_plot:
                 title = f"{exp.name} / {exp.law} ({'DRY RUN, not applied' if dry else 'bus'}, {exp.run.pacing})"
                 exp.plot(out, res, title)
+    if ended.startswith("fault:"):
+        print(f"hil: {ended} (amplifiers disabled, zero commands; safe stop complete)", file=sys.stderr)
+        return 5
     return 0
 
 
@@ -313,6 +324,9 @@ def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=Non
                     p.terminate()
             for p in procs.values():
                 p.wait(timeout=10)
+            if failed == ("control", 5) and (out / "summary.json").exists():
+                raise FaultStop(f"controller stopped on a fault: {load_summary(out).get('ended')}; "
+                                f"results in {out}")
             raise BusError(f"{failed[0]} process exited with code {failed[1]}; partial results in {out}")
         for name, p in procs.items():
             if p.returncode != 0:
@@ -707,6 +721,9 @@ def main(argv=None) -> int:
     except (BusError, RigNodeError, ControlNodeError) as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return 3
+    except FaultStop as exc:
+        print(f"hil: {exc}", file=sys.stderr)
+        return 5
     except KeyboardInterrupt:
         print("hil: interrupted; files written so far are closed", file=sys.stderr)
         return 130

@@ -22,6 +22,7 @@ the experiment files shipped in configs/ (works from a wheel too).
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -32,6 +33,7 @@ from controllers.base import REGISTRY, ControllerModel
 from controllers.maglev import MAGLEV_REGISTRY
 from drivers.channels import Amplifier, Encoder, LoadCell
 from models.trajectory import Trajectory, trajectory_from_dict
+from hil.supervisor import Limits, SupervisionSettings, Supervisor
 from models.validate import ConfigError, as_float, as_vector, no_extra_keys, require
 
 PACINGS = ("lockstep", "realtime")
@@ -124,6 +126,8 @@ class RunSettings:
     tx_queue_full_s: float = 0.1
     # real-time pacing of both nodes (drivers/realtime.py); only used with pacing: realtime
     realtime: RealtimeSettings = field(default_factory=RealtimeSettings)
+    # the controller's supervisor (hil/supervisor.py); its message timeouts act in real time only
+    supervision: SupervisionSettings = field(default_factory=SupervisionSettings)
 
     @classmethod
     def from_dict(cls, d: dict, where="run") -> "RunSettings":
@@ -133,6 +137,10 @@ class RunSettings:
             if not isinstance(d["realtime"], dict):
                 raise ConfigError(f"{where}.realtime: expected a mapping")
             out.realtime = RealtimeSettings.from_dict(d["realtime"], f"{where}.realtime")
+        if d.get("supervision") is not None:
+            if not isinstance(d["supervision"], dict):
+                raise ConfigError(f"{where}.supervision: expected a mapping")
+            out.supervision = SupervisionSettings.from_dict(d["supervision"], f"{where}.supervision")
         for key in ("duration_s", "period_s", "watchdog_s", "lockstep_timeout_s",
                     "startup_timeout_s", "sensor_timeout_s", "tx_queue_full_s"):
             if key in d:
@@ -196,8 +204,24 @@ class Experiment:
     run: RunSettings
     bus: dict
     raw: dict = field(repr=False, default_factory=dict)
+    limits: Limits = field(default_factory=Limits)
     kind = "tendon"
     registry = REGISTRY
+
+    def supervisor(self, codec) -> Supervisor:
+        from hil.control_core import sensor_cycles
+        return Supervisor(self.run.supervision, self.limits, self.run.period_s, sensor_cycles(codec, self.run.period_s),
+                          timeouts_active=self.run.pacing == "realtime")
+
+    def step_limits(self, codec) -> dict:
+        """Largest raw step per period of each encoder signal (FrameClassifier "implausible")."""
+        per_rad = codec.encoder.cpr / (2 * math.pi) * self.run.period_s
+        lim = {}
+        for (msg, sig) in codec.layout.links:
+            lim[(msg, sig)] = (math.ceil(self.limits.max_link_speed_rad_s * per_rad) + 1, codec.encoder.wire_bits)
+        for (msg, sig) in codec.layout.motors:
+            lim[(msg, sig)] = (math.ceil(self.limits.max_motor_speed_rad_s * per_rad) + 1, codec.encoder.wire_bits)
+        return lim
 
     def make_rig_core(self):
         from virtual_rig.tendon_rig import TendonRigCore
@@ -206,7 +230,9 @@ class Experiment:
 
     def make_controller_core(self, law_name: str | None = None):
         from hil.control_core import TendonControllerCore
-        return TendonControllerCore(self.make_law(law_name), self.controller_codec(), self.run.period_s)
+        codec = self.controller_codec()
+        return TendonControllerCore(self.make_law(law_name), codec, self.run.period_s,
+                                    self.supervisor(codec), self.step_limits(codec))
 
     def summary_line(self, s: dict) -> str:
         rms = ", ".join(f"{x:.3f}" for x in s["rms_error_deg"])
@@ -306,7 +332,13 @@ class MaglevExperiment(Experiment):
 
     def make_controller_core(self, law_name: str | None = None):
         from hil.maglev import MaglevControllerCore
-        return MaglevControllerCore(self.make_law(law_name), self.controller_codec(), self.run.period_s)
+        codec = self.controller_codec()
+        return MaglevControllerCore(self.make_law(law_name), codec, self.run.period_s, self.supervisor(codec),
+                                    self.step_limits(codec))
+
+    def step_limits(self, codec) -> dict:
+        return {("RIG_GapSensor", "Gap"): (math.ceil(self.limits.max_gap_speed_m_s * self.run.period_s
+                                                     / codec.gap.lsb_m) + 1, None)}
 
     def summary_line(self, s: dict) -> str:
         from hil.maglev import summary_line
@@ -391,6 +423,13 @@ def _with_overrides(base: dict, exp: dict, key: str, base_path: Path, where: str
     return deep_merge(base, exp[key])
 
 
+def _limits(cdict: dict, n: int, ctrl_path: Path) -> Limits:
+    lim = cdict.get("limits", {}) or {}
+    if not isinstance(lim, dict):
+        raise ConfigError(f"{ctrl_path}.limits: expected a mapping")
+    return Limits.from_dict(lim, n, f"{ctrl_path}.limits")
+
+
 def _bus_section(d: dict, where: str) -> dict:
     bus = d.get("bus", {"interface": "auto"}) or {"interface": "auto"}
     if not isinstance(bus, dict) or "interface" not in bus:
@@ -424,7 +463,7 @@ def load_experiment(name: str | Path) -> Experiment:
     cmodel = cdict.get("model")
     if isinstance(cmodel, dict) and isinstance(cmodel.get("tendon_curve"), str):
         cmodel["tendon_curve"] = load_curve_file(cmodel["tendon_curve"], f"{where}: controller model.tendon_curve")
-    no_extra_keys(cdict, {"description", "model", "hardware", "laws"}, str(ctrl_path))
+    no_extra_keys(cdict, {"description", "model", "hardware", "laws", "limits"}, str(ctrl_path))
     model = ControllerModel.from_dict(require(cdict, "model", str(ctrl_path), dict), f"{ctrl_path}.model")
     hardware = Hardware.from_dict(cdict.get("hardware", {}) or {}, model.m, f"{ctrl_path}.hardware")
     laws = require(cdict, "laws", str(ctrl_path), dict)
@@ -436,5 +475,6 @@ def load_experiment(name: str | Path) -> Experiment:
     bus = _bus_section(d, where)
     exp = Experiment(path=path, name=str(d.get("name", path.stem)), rig_path=rig_path, rig_dict=rig_dict,
                      controller_path=ctrl_path, law=law, laws=laws, model=model, hardware=hardware,
-                     trajectory=traj, run=run, bus=dict(bus), raw=d)
+                     trajectory=traj, run=run, bus=dict(bus), raw=d,
+                     limits=_limits(cdict, model.n, ctrl_path))
     return exp

@@ -11,23 +11,35 @@ import numpy as np
 
 from controllers.base import Controller
 from drivers.canio import new_transport_counts, transport_summary
+from drivers.frames import FrameClassifier
 from drivers.tendon_rig import SensorAssembler, TendonRigCodec
+from hil.supervisor import FAULT_CODES, Limits, SupervisionSettings, Supervisor
 from models.signals import TendonMeasurement
 
-CTRL_STATES = {"INIT": 0, "READY": 1, "RUNNING": 2, "DONE": 3, "FAULT": 4, "DRYRUN": 5}
+CTRL_STATES = {"INIT": 0, "READY": 1, "RUNNING": 2, "DONE": 3, "FAULT": 4, "DRYRUN": 5, "ARMED": 6,
+               "SAFE_STOP": 7}
 
 
 class ControllerCoreBase:
-    """What every controller core shares: decoding, the rig's status frame, sensor-set
-    assembly by alive counter (lost and duplicate periods counted), the heartbeat and
-    enable frames. A rig kind supplies the assembler and `_period(counter, got)`: the law
-    step of one complete sensor set, returning the command frames."""
+    """What every controller core shares: E2E classification of every received frame
+    (drivers/frames.py FrameClassifier), the rig's status frame, sensor-set assembly by alive
+    counter (lost and duplicate periods counted), supervision (hil/supervisor.py: stale
+    sensors, E2E errors, the law's output, limits, the rig's amplifier faults, with the
+    latched zero-command reaction), the heartbeat and enable frames. A rig kind supplies the
+    assembler, `_period(counter, got, now)` (limits check, law step, command frames; None if
+    it tripped the supervisor) and `_zero(counter, got)` (the zero command of a faulted period).
 
-    def __init__(self, law, codec, assembler, period_s: float):
+    `now` is monotonic seconds on the bus and k T offline; it only feeds the supervisor."""
+
+    def __init__(self, law, codec, assembler, period_s: float, supervisor: Supervisor | None = None,
+                 step_limits: dict | None = None):
         self.law = law
         self.codec = codec
         self.T = float(period_s)
         self.assembler = assembler
+        self.classifier = FrameClassifier(codec.frames, step_limits)
+        self.sup = supervisor or Supervisor(SupervisionSettings(), Limits(), period_s,
+                                            sensor_cycles(codec, period_s), timeouts_active=False)
         self.k: int | None = None
         self.last_counter: int | None = None
         self.lost_periods = 0
@@ -38,6 +50,8 @@ class ControllerCoreBase:
         self.rig_state: int | None = None
         self.rig_watchdog = False
         self.rig_flags: dict = {}
+        self.zero_periods = 0
+        self._seq = {"CTRL_Status": 0, "CTRL_AmpEnable": 0}
         self.compute_s: list[float] = []
         # filled by the bus node only (time.monotonic() per answered period, hil/timing.py)
         self.t_sensor_rx: list[float] = []
@@ -47,17 +61,25 @@ class ControllerCoreBase:
     def rig_done(self) -> bool:
         return self.rig_state == 3
 
-    def handle(self, msg) -> list:
+    def handle(self, msg, now: float | None = None) -> list:
         """Take one received frame; return the frames to send (commands) if a set completed."""
-        dec = self.codec.frames.decode(msg.arbitration_id, bytes(msg.data))
+        if now is None:
+            now = (self.k or 0) * self.T
+        lost0 = self.classifier.lost
+        cls, dec = self.classifier.classify(msg.arbitration_id, bytes(msg.data))
+        self.sup.frame(dec.name if dec is not None else None, cls, self.classifier.lost - lost0, now, self.k or 0)
         if dec is None:
             self.unknown_ids += 1
             return []
+        if cls != "ok":
+            if cls in ("crc", "dlc"):
+                self.assembler.feed(dec.name, dec.status, dec.counter, dec.values)    # counted per message there
+            return []
         if dec.name == "RIG_Status":
-            if dec.status == "ok":
-                self.rig_state = int(dec.values["State"])
-                self.rig_watchdog = bool(dec.values["WatchdogTripped"])
-                self.rig_flags = dec.values
+            self.rig_state = int(dec.values["State"])
+            self.rig_watchdog = bool(dec.values["WatchdogTripped"])
+            self.rig_flags = dec.values
+            self.sup.rig_status(dec.values, now, self.k)
             return []
         got = self.assembler.feed(dec.name, dec.status, dec.counter, dec.values)
         if got is None:
@@ -74,34 +96,63 @@ class ControllerCoreBase:
             self.k += gap
         self.last_counter = counter
         t0 = time.perf_counter()
-        frames = self._period(counter, got)
+        frames = None
+        if not self.sup.faulted:
+            try:
+                frames = self._period(counter, got, now)
+            except Exception as exc:  # noqa: BLE001 - any failure of the law is a latched fault
+                self.sup.trip("law_exception", f"{type(exc).__name__}: {exc}", now, self.k)
+                frames = None
+        if self.sup.faulted or frames is None:
+            frames = self._zero(counter, got)
+            self.zero_periods += 1
+        else:
+            self.sup.commanded()
+        self.sup.after_period(self.k, now)
         self.compute_s.append(time.perf_counter() - t0)
         return frames
 
-    def _period(self, counter: int, got: tuple) -> list:
+    def _period(self, counter: int, got: tuple, now: float):
         raise NotImplementedError
 
+    def _zero(self, counter: int, got: tuple) -> list:
+        raise NotImplementedError
+
+    def _next(self, name: str) -> int:
+        self._seq[name] = (self._seq[name] + 1) & 0xF
+        return self._seq[name]
+
+    def state_name(self, node_state: str) -> str:
+        """What CTRL_Status says: the supervisor's FAULT/SAFE_STOP override the node's state."""
+        return self.sup.state if self.sup.faulted else node_state
+
     def status_frame(self, state: str, deadline_miss: bool = False):
-        return self.codec.message("CTRL_Status", {"State": CTRL_STATES[state],
-                                                  "DeadlineMiss": int(deadline_miss)},
-                                  (self.k or 0) & 0xF)
+        return self.codec.message("CTRL_Status", {"State": CTRL_STATES[self.state_name(state)],
+                                                  "DeadlineMiss": int(deadline_miss),
+                                                  "Fault": FAULT_CODES[self.sup.fault],
+                                                  "RxErrors": min(255, self.classifier.errors)},
+                                  self._next("CTRL_Status"))
 
     def enable_frame(self, enable: bool, clear_fault: bool = False):
-        vals = {f"Enable_{i + 1}": int(enable) for i in range(self.codec.layout.m)}
+        on = enable and not self.sup.faulted
+        vals = {f"Enable_{i + 1}": int(on) for i in range(self.codec.layout.m)}
         vals["ClearFault"] = int(clear_fault)
-        return self.codec.message("CTRL_AmpEnable", vals, 0)
+        return self.codec.message("CTRL_AmpEnable", vals, self._next("CTRL_AmpEnable"))
 
     def stamps(self) -> dict[str, np.ndarray]:
         return {"compute_s": np.array(self.compute_s), "t_sensor_rx": np.array(self.t_sensor_rx),
                 "t_command_tx": np.array(self.t_command_tx)}
 
     def link_summary(self) -> dict:
-        """The transport side of summary.json: periods lost, frames by class, compute time."""
+        """The transport side of summary.json: periods lost, frames by class, supervision, compute time."""
         comp = np.array(self.compute_s)
         return {
             "lost_periods": int(self.lost_periods),
             "duplicate_sets": int(self.duplicate_sets),
             "sensor_frames": dict(self.assembler.counts),
+            "frame_classes": self.classifier.summary(),
+            "supervision": self.sup.summary(),
+            "zero_command_periods": int(self.zero_periods),
             "unknown_ids": int(self.unknown_ids),
             "own_id_frames_received": int(self.own_id_received),
             "transport": transport_summary(self.transport),
@@ -110,21 +161,42 @@ class ControllerCoreBase:
         }
 
 
+def sensor_cycles(codec, period_s: float = 0.0) -> dict[str, float]:
+    """Cycle time [s] of each sensor message of a codec's layout: the DBC's GenMsgCycleTime
+    (the 1 kHz design), or the run's control period if that is longer (the rig sends one
+    sensor set per period)."""
+    return {name: max((codec.frames[name].cycle_time_ms or 1) / 1000.0, period_s)
+            for name in codec.layout.sensor_messages}
+
+
 class TendonControllerCore(ControllerCoreBase):
-    def __init__(self, law: Controller, codec: TendonRigCodec, period_s: float):
-        super().__init__(law, codec, SensorAssembler(codec), period_s)
+    def __init__(self, law: Controller, codec: TendonRigCodec, period_s: float,
+                 supervisor: Supervisor | None = None, step_limits: dict | None = None):
+        super().__init__(law, codec, SensorAssembler(codec), period_s, supervisor, step_limits)
         self.clamp_counts = np.zeros(codec.layout.m, dtype=int)
         self.rec: dict[str, list] = {k: [] for k in
                                      ("t", "q", "q_d", "e", "theta", "tension", "tau", "tau_requested")}
 
-    def _period(self, counter: int, got: tuple) -> list:
+    def _period(self, counter: int, got: tuple, now: float):
         _, q, theta, tension, sat = got
         t = self.k * self.T
+        self.sup.measurement(self.k, now, tension=tension, position=q)
+        if self.sup.faulted:
+            return None
         meas = TendonMeasurement(t=t, q=q, theta=theta, tension=tension, saturated=sat)
         if self.k == 0:
             self.law.reset(meas)
         cmd = self.law.step(t, meas)
         tau_req = np.asarray(cmd.tau, dtype=float)
+        if not self.sup.output(tau_req, now, self.k):
+            return None
+        return self._answer(counter, got, t, tau_req)
+
+    def _zero(self, counter: int, got: tuple) -> list:
+        return self._answer(counter, got, self.k * self.T, np.zeros(self.codec.layout.m))
+
+    def _answer(self, counter: int, got: tuple, t: float, tau_req: np.ndarray) -> list:
+        _, q, theta, tension, _ = got
         currents = np.zeros(self.codec.layout.m)
         for i, tau_i in enumerate(tau_req):
             currents[i], clamped = self.codec.amp.current_for_torque(float(tau_i))

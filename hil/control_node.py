@@ -18,23 +18,39 @@ class ControlNodeError(Exception):
 
 
 class FrameLog:
-    """python-can writer chosen by suffix (.log candump by default, .asc, .blf, .csv)."""
+    """python-can writer chosen by suffix (.log candump by default, .asc, .blf, .csv).
 
-    def __init__(self, path: Path | None):
+    Text formats are flushed to the OS at most `flush_s` after a frame was written (checked
+    on every frame; `close()` flushes the rest), so a process killed with SIGKILL leaves a
+    log holding every frame up to the last flush: at most the frames of the last `flush_s`
+    (0.1 s) are missing, and the file ends on a complete line or a partial last line the
+    readers skip. .blf is compressed in blocks and only complete after `close()`."""
+
+    def __init__(self, path: Path | None, flush_s: float = 0.1):
         self.path = path
         self.writer = None
         self.count = 0
+        self.flush_s = flush_s
+        self.flushes = 0
+        self._next_flush = time.monotonic() + flush_s
         if path is not None:
             try:
                 Path(path).parent.mkdir(parents=True, exist_ok=True)
                 self.writer = can.Logger(str(path))
             except (OSError, ValueError) as exc:     # unwritable place, unknown suffix
                 raise ConfigError(f"frame log {path}: cannot open ({getattr(exc, 'strerror', None) or exc})") from None
+        self._file = getattr(self.writer, "file", None) if not str(path or "").endswith(".blf") else None
 
     def __call__(self, msg: can.Message) -> None:
         if self.writer is not None:
             self.writer.on_message_received(msg)
             self.count += 1
+            if self._file is not None:
+                now = time.monotonic()
+                if now >= self._next_flush:
+                    self._file.flush()
+                    self.flushes += 1
+                    self._next_flush = now + self.flush_s
 
     def close(self) -> None:
         if self.writer is not None:
@@ -47,7 +63,8 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
                    tx_queue_full_s: float = 0.1, log: FrameLog | None = None, progress=None,
                    stop=lambda: False, dry_run: bool = False, would_log: FrameLog | None = None,
                    warn=None, rt=None) -> str:
-    """Returns how the run ended: 'done' (rig reported DONE), 'duration' or 'stopped'.
+    """Returns how the run ended: 'done' (rig reported DONE), 'duration', 'stopped' or 'fault'
+    (the supervisor latched a fault and the safe stop is complete: core.sup has why).
 
     dry_run: decode the sensor frames and run the law as usual, but never send a command
     frame: the amplifiers are kept disabled (CTRL_AmpEnable all 0, repeated), CTRL_Status
@@ -59,7 +76,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     Timing: for every answered period the node stamps (time.monotonic()) when the frame
     completing the sensor set came out of recv() and when the encoded answer was handed
     to the first send (core.t_sensor_rx, core.t_command_tx; hil/timing.py). With `rt` (real-time pacing,
-    mode tuned) the heap is frozen after 100 answered periods (drivers/realtime.py); the
+    mode tuned) the heap is frozen before the run (drivers/realtime.py); the
     receive is python-can's own blocking recv() in this thread (no Notifier thread hop)."""
     log = log or FrameLog(None)
     would_log = would_log or FrameLog(None)
@@ -88,6 +105,8 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     run_state = "DRYRUN" if dry_run else "RUNNING"
     status_every = max(1, int(round(0.01 / core.T)))
     enable_every = max(1, int(round(0.1 / core.T)))
+    if rt is not None:
+        after_warmup(rt)       # before the run: the full collection stalls the node for tens of ms
     announce()
     started = False
     start_deadline = time.monotonic() + startup_timeout_s
@@ -96,12 +115,27 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     total = int(round(duration_s / core.T))
     last_k = -1
     own_ids = core.codec.frames.ids_sent_by("CTRL")
-    frozen = False
+    sup = core.sup
+    fault_announced = False
     try:
         while True:
             if stop():
                 return "stopped"
             now = time.monotonic()
+            if sup.faulted and not fault_announced:
+                # the reaction of every fault (docs/safety.md): amplifiers disabled at once,
+                # zero commands for the periods still answered, the fault code on CTRL_Status
+                fault_announced = True
+                send(core.enable_frame(False))
+                send(core.status_frame(run_state))
+                if warn is not None:
+                    warn(f"FAULT {sup.fault}: {sup.reason}")
+            sup.poll(now)
+            if sup.state == "SAFE_STOP":
+                for _ in range(3):
+                    send(core.enable_frame(False))
+                    send(core.status_frame(run_state))
+                return "fault"
             if not started:
                 if now > start_deadline:
                     raise ControlNodeError(f"no sensor frames from the rig within {startup_timeout_s:g} s")
@@ -111,14 +145,20 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
                 timeout = 0.01
             else:
                 timeout = sensor_timeout_s - (now - last_rx)
-                if timeout <= 0:
+                if timeout <= 0 and not sup.faulted:
                     raise ControlNodeError(f"sensor frames stopped: none for {sensor_timeout_s:g} s "
                                            f"(rig gone or bus down)")
+                timeout = min(timeout, sup.check_timeouts(now, core.k, trip=False))
+                if sup.faulted:
+                    timeout = min(timeout, 0.005)
+                timeout = max(timeout, 0.0)
             try:
                 msg = bus.recv(timeout=timeout)
             except can.CanError as exc:
                 raise ControlNodeError(f"bus receive failed: {exc}") from None
             if msg is None:
+                if started:
+                    sup.check_timeouts(time.monotonic(), core.k)     # nothing pending: stale for real
                 continue
             if msg.is_error_frame:
                 deferred.append(msg)
@@ -134,7 +174,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
                 continue
             t_rx = last_rx = time.monotonic()
             deferred.append(msg)                      # logged in bus order, after the answer is out
-            replies = core.handle(msg)
+            replies = core.handle(msg, t_rx)
             t_ready = time.monotonic()            # the answer is encoded; sending starts
             for r in replies:
                 if dry_run:
@@ -147,9 +187,6 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
                 core.t_command_tx.append(t_ready)
                 started = True
                 k = core.k
-                if rt is not None and k >= 100 and not frozen:
-                    after_warmup(rt)
-                    frozen = True
                 if k // status_every != last_k // status_every:
                     send(core.status_frame(run_state))
                 if k // enable_every != last_k // enable_every and k > 0:

@@ -48,28 +48,45 @@ class MaglevHardware:
 
 
 class MaglevControllerCore(ControllerCoreBase):
-    def __init__(self, law, codec: MaglevCodec, period_s: float):
-        super().__init__(law, codec, MaglevSensorAssembler(codec), period_s)
+    def __init__(self, law, codec: MaglevCodec, period_s: float, supervisor=None, step_limits=None):
+        super().__init__(law, codec, MaglevSensorAssembler(codec), period_s, supervisor, step_limits)
         self.clamp_counts = np.zeros(1, dtype=int)
         self.gap_out_of_range = 0
         self.rec: dict[str, list] = {k: [] for k in ("t", "z", "z_d", "e", "e_f", "i_c", "u_d", "eta_u",
                                                      "v", "v_requested")}
 
-    def _period(self, counter: int, got: tuple) -> list:
+    def _period(self, counter: int, got: tuple, now: float):
         _, z, i_c, gap_range, i_sat = got
         t = self.k * self.T
-        meas = MaglevMeasurement(t=t, z=z, i_c=i_c, gap_range=gap_range, i_saturated=i_sat)
         self.gap_out_of_range += gap_range != 0
+        if gap_range != 0:
+            self.sup.trip("position_range", f"gap sensor out of its range ({'below' if gap_range == 1 else 'above'})",
+                          now, self.k)
+        self.sup.measurement(self.k, now, position=[z], position_name="gap z [m]")
+        if self.sup.faulted:
+            return None
+        meas = MaglevMeasurement(t=t, z=z, i_c=i_c, gap_range=gap_range, i_saturated=i_sat)
         if self.k == 0:
             self.law.reset(meas)
         cmd = self.law.step(t, meas)
-        frames, code, clamped = self.codec.encode_command(counter, float(cmd.v))
+        if not self.sup.output([cmd.v], now, self.k):
+            return None
+        return self._answer(counter, z, i_c, float(cmd.v), cmd.terms)
+
+    def _zero(self, counter: int, got: tuple) -> list:
+        _, z, i_c, _, _ = got
+        nan = float("nan")
+        zd = self.law.traj.eval(self.k * self.T)[0]
+        return self._answer(counter, z, i_c, 0.0, {"z_d": zd, "e": zd - z, "e_f": nan, "u_d": nan, "eta_u": nan})
+
+    def _answer(self, counter: int, z: float, i_c: float, volts: float, tm: dict) -> list:
+        t = self.k * self.T
+        frames, code, clamped = self.codec.encode_command(counter, volts)
         self.clamp_counts[0] += clamped
-        tm = cmd.terms
         r = self.rec
         for key, val in (("t", t), ("z", z), ("z_d", tm["z_d"]), ("e", tm["e"]), ("e_f", tm["e_f"]),
                          ("i_c", i_c), ("u_d", tm["u_d"]), ("eta_u", tm["eta_u"]),
-                         ("v", self.codec.amp.voltage(code)[0]), ("v_requested", cmd.v)):
+                         ("v", self.codec.amp.voltage(code)[0]), ("v_requested", volts)):
             r[key].append(val)
         return frames
 
@@ -180,9 +197,9 @@ def plot_maglev(out: Path, res: dict, title: str, truth: dict | None = None,
 def load_maglev_experiment(path: Path, d: dict, rig_dict: dict, cdict: dict, ctrl_path: Path,
                            rig_path: Path, run, bus: dict):
     """The maglev side of hil.config.load_experiment (the files are read and merged there)."""
-    from hil.config import MaglevExperiment
+    from hil.config import MaglevExperiment, _limits
     where = str(path)
-    no_extra_keys(cdict, {"description", "model", "hardware", "laws"}, str(ctrl_path))
+    no_extra_keys(cdict, {"description", "model", "hardware", "laws", "limits"}, str(ctrl_path))
     model = MaglevModel.from_dict(require(cdict, "model", str(ctrl_path), dict), f"{ctrl_path}.model")
     hardware = MaglevHardware.from_dict(cdict.get("hardware", {}) or {}, f"{ctrl_path}.hardware")
     laws = require(cdict, "laws", str(ctrl_path), dict)
@@ -193,4 +210,5 @@ def load_maglev_experiment(path: Path, d: dict, rig_dict: dict, cdict: dict, ctr
     GapTrajectory.from_dict(traj, f"{where}.trajectory")          # validated now, built per law
     return MaglevExperiment(path=path, name=str(d.get("name", path.stem)), rig_path=rig_path, rig_dict=rig_dict,
                             controller_path=ctrl_path, law=law, laws=laws, model=model, hardware=hardware,
-                            trajectory=copy.deepcopy(traj), run=run, bus=dict(bus), raw=d)
+                            trajectory=copy.deepcopy(traj), run=run, bus=dict(bus), raw=d,
+                            limits=_limits(cdict, 1, ctrl_path))

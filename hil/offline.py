@@ -24,6 +24,7 @@ def run_offline(exp: Experiment, progress=None, log=None):
         enable.timestamp = 0.0
         log(enable)
     rig.handle(enable)
+    ctrl.sup.armed()               # the enable handshake is implicit offline (no status frames)
     total = n_periods(exp)
     T = exp.run.period_s
     for k in range(total):
@@ -37,6 +38,8 @@ def run_offline(exp: Experiment, progress=None, log=None):
                     log(reply)
                 rig.handle(reply)
         rig.advance()
+        if ctrl.sup.state == "SAFE_STOP":
+            break                  # the controller stopped on a latched fault
         if progress is not None and k % 1000 == 0:
             progress(k, total)
     return rig, ctrl

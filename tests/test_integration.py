@@ -75,6 +75,9 @@ def test_realtime_two_processes_track(tmp_path):
     # loaded 2-core machine (pytest + 3 processes) can stall a process for 50 ms, which
     # tripped the default 0.05 s once in CI; a real rig sets this from its mechanics
     cfg["run"]["watchdog_s"] = 0.25
+    # the open-loop replay law lets the links drift (1.5 rad after 1.4 s): no link-range
+    # supervision here, this test is about pacing
+    cfg["controller_overrides"] = {"limits": {"link_range_rad": [[-100.0, 100.0], [-100.0, 100.0]]}}
     path = tmp_path / "rt.yaml"
     path.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "rt"

@@ -23,6 +23,9 @@ from drivers.realtime import after_warmup, sleep_until, wait_until
 from virtual_rig.tendon_rig import TendonRigCore
 
 
+CTRL_SAFE_STOP = 7                 # CTRL_Status.State (dbc/*.dbc VAL_ tables)
+
+
 class RigNodeError(Exception):
     """The rig node stopped for a reason outside the plant (silent controller, dead bus)."""
 
@@ -107,7 +110,7 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
             rt=None, timing: RigTiming | None = None) -> None:
     """lock-step or real-time loop (module docstring). Real-time with rt.mode 'tuned':
     absolute deadlines t_0 + k T, the wait sleep-then-spin (drivers/realtime.py), gc frozen
-    after 100 periods; 'plain' (or no rt): time.sleep to each deadline, then the frames
+    before the first period; 'plain' (or no rt): time.sleep to each deadline, then the frames
     that arrived meanwhile, nothing else."""
     link = RigLink(bus, core, on_frame, tx_queue_full_s)
     wait_for_controller(link, startup_timeout_s)
@@ -123,9 +126,19 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
             timing.command_recv[k] = time.monotonic()
         return msg
 
+    if not lockstep:
+        core.clock = time.monotonic
+    if tuned:
+        # before the first period, not after 100 of them: the full collection stalls the
+        # node for tens of ms, which the controller's 3-period sensor timeout would see
+        after_warmup(rt)
     t0 = time.monotonic()
     for k in range(n_periods):
         if stop():
+            break
+        if core.controller_state == CTRL_SAFE_STOP:
+            core.controller_stopped = True       # the controller latched a fault: zero output, end the run
+            core.trip_watchdog(time.monotonic())
             break
         now = time.monotonic()
         if not lockstep and now > t0 + (k + 1) * T:
@@ -142,7 +155,7 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
             link.send(core.status_frame("RUNNING"))
         if lockstep:
             limit = time.monotonic() + lockstep_timeout_s
-            while True:
+            while core.controller_state != CTRL_SAFE_STOP:
                 msg = link.recv(limit - time.monotonic())
                 if msg is None:
                     raise RigNodeError(f"lock-step: no command for period {k} within "
@@ -150,6 +163,8 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
                 if core.handle(msg):
                     timing.command_recv[k] = time.monotonic()
                     break
+            else:
+                continue                       # SAFE_STOP: the next turn ends the run
             core.advance()
         else:
             core.integrate()          # [t_k, t_k+1] under the held command of period k-1
@@ -158,8 +173,6 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
             else:
                 sleep_until(t0 + (k + 1) * T, poll)
             core.close_period()
-        if tuned and k == 100:
-            after_warmup(rt)
         if progress is not None and k % 1000 == 0:
             progress(k, n_periods)
     for _ in range(3):

@@ -44,6 +44,15 @@ class RigCoreBase:
         self.controller_state: int | None = None
         self.transport = new_transport_counts()                         # filled by the bus node
         self.enable_seen = False
+        self._status_seq = 0
+        # real-time pacing: the bus node sets clock = time.monotonic and the watchdog is on
+        # time since the last valid command set (late ones included); lock-step/offline: on
+        # consecutive periods without the period's command
+        self.clock = None
+        self.last_command_t: float | None = None
+        self.watchdog_trip_t: float | None = None
+        self.watchdog_s = float(watchdog_s)
+        self.controller_stopped = False           # CTRL_Status SAFE_STOP seen: the run ended on it
 
     # ------------------------------------------------------------------ frames out
     def status_values(self, state: str) -> dict:
@@ -55,7 +64,9 @@ class RigCoreBase:
         return vals
 
     def status_frame(self, state: str):
-        return self.codec.message("RIG_Status", self.status_values(state), self.k & 0xF)
+        """RIG_Status with its own alive counter (+1 per frame sent; receivers count gaps)."""
+        self._status_seq = (self._status_seq + 1) & 0xF
+        return self.codec.message("RIG_Status", self.status_values(state), self._status_seq)
 
     # ------------------------------------------------------------------ frames in
     def handle(self, msg) -> bool:
@@ -88,6 +99,8 @@ class RigCoreBase:
         if len(self._cmd_parts) < len(self.codec.layout.command_messages):
             return False
         parts, self._cmd_parts, self._cmd_counter = self._cmd_parts, {}, None
+        if self.clock is not None:
+            self.last_command_t = self.clock()
         if dec.counter != (self.k & 0xF):
             self.counts["stale_command"] += 1
             return False
@@ -131,11 +144,21 @@ class RigCoreBase:
         else:
             self.missed += 1
             self.missed_command_periods += 1
-            if self.missed >= self.watchdog_periods and not self.watchdog_tripped:
-                self.watchdog_tripped = True           # latched until CTRL_AmpEnable.ClearFault
-                self.watchdog_trips += 1
-                self.latest[:] = 0
-                self.applied[:] = 0
+        if self.clock is not None:
+            now = self.clock()
+            silent = self.last_command_t is not None and now - self.last_command_t > self.watchdog_s
+        else:
+            now, silent = None, self.missed >= self.watchdog_periods
+        if silent and not self.watchdog_tripped:
+            self.trip_watchdog(now)
+
+    def trip_watchdog(self, now: float | None = None) -> None:
+        """Latch zero output until CTRL_AmpEnable.ClearFault (the command watchdog)."""
+        self.watchdog_tripped = True
+        self.watchdog_trips += 1
+        self.watchdog_trip_t = now
+        self.latest[:] = 0
+        self.applied[:] = 0
 
     def _close(self) -> None:
         if self.delay == 1:
@@ -147,5 +170,10 @@ class RigCoreBase:
         return {"periods": self.k, "frames": dict(self.counts),
                 "missed_command_periods": int(self.missed_command_periods),
                 "watchdog_trips": int(self.watchdog_trips),
+                "watchdog_trip_t_monotonic": self.watchdog_trip_t,
+                "controller_safe_stop": bool(self.controller_stopped),
+                "watchdog": ("time since the last valid command > " if self.clock is not None
+                             else "consecutive periods without a command >= ")
+                + (f"{self.watchdog_s * 1e3:g} ms" if self.clock is not None else f"{self.watchdog_periods}"),
                 "amp_clamp_counts": self.clamp_counts.tolist(),
                 "transport": transport_summary(self.transport)}

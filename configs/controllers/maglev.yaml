@@ -32,3 +32,8 @@ laws:
     alpha_2: 0.43
     alpha_3: 0.05
     ic_limit_fraction: 0.95         # |i_c| <= 0.95 I_pm in the law (Remark 6.2)
+limits:
+  # the gap z (= phi + l_pm) the controller accepts: from 0.5 mm before the pole faces to
+  # 1 mm beyond the lower stop (18 mm); the gap sensor's own range flag trips it as well.
+  gap_range_m: [[0.0035, 0.019]]
+  max_gap_speed_m_s: 2.0            # a gap-code step above this in one period is implausible

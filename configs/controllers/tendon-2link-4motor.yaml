@@ -86,3 +86,14 @@ laws:
     cycles: 2
     settle_s: 1.0
     source: chosen (issue 5); schedule 1 + 2*2*4 = 17 s
+limits:
+  # supervision (hil/supervisor.py, docs/safety.md): beyond these the controller latches a
+  # fault, commands zero and disables the amplifiers. The S-type cells read up to 46.7 N;
+  # the Ch.5 runs stay within 0.9-8.8 N. A tendon below 0.05 N for 50 ms is slack. The
+  # links' trajectories stay within +-0.5 rad; beyond +-3 rad the tendons wrap on the joints.
+  tension_max_n: 40.0
+  tension_slack_n: 0.05
+  slack_s: 0.05
+  link_range_rad: [[-3.0, 3.0], [-3.0, 3.0]]
+  max_link_speed_rad_s: 20.0        # an encoder step above this in one period is implausible
+  max_motor_speed_rad_s: 500.0      # (the Ch.5 runs: links <= 0.8 rad/s, motors <= 15 rad/s)

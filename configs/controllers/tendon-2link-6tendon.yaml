@@ -97,3 +97,13 @@ laws:
     cycles: 2
     settle_s: 1.0
     source: chosen (issue 5); schedule 1 + 2*2*4 = 17 s
+limits:
+  # The Ch.4 setup is a simulation study: its sampled runs (psfb, pid) reach 183 N, 15 rad/s
+  # on the links and 590 rad/s on the motors, and let tendons 5-6 go slack (0 N). The limits
+  # are set so that these runs complete (load cells of 0.03 N/code read up to 233 N); slack
+  # supervision is off (tension_slack_n -1). A physical build of this rig needs it on.
+  tension_max_n: 230.0
+  tension_slack_n: -1.0
+  link_range_rad: [[-3.0, 3.0], [-3.0, 3.0]]
+  max_link_speed_rad_s: 50.0
+  max_motor_speed_rad_s: 2000.0
