@@ -76,14 +76,17 @@ def setup_realtime(rt, who: str, warn) -> dict:
 
 
 def after_warmup(rt) -> bool:
-    """Called once the loop runs (first periods done): freeze the heap made so far."""
+    """Called before the loop runs: collect once and freeze the heap made so far."""
     if rt.mode == "plain" or not rt.gc_freeze:
         return False
     gc.collect()
     gc.freeze()
     # generation-0 collections still run for new cyclic garbage (the loop makes none),
-    # but rarely: the allocation count between them is raised from 700
-    gc.set_threshold(100_000, 50, 1000)
+    # less often: the allocation count between them is raised from 700 to 10 000. Not
+    # higher: a collection's pause grows with the young generation (100 000 objects: 8.4 ms
+    # here, enough for a 100 Hz controller's answer to miss the rig's 18 ms command
+    # watchdog; 10 000: ~0.5 ms)
+    gc.set_threshold(10_000, 50, 1000)
     return True
 
 

@@ -2,7 +2,7 @@
 
 Exit codes: 0 ok, 2 configuration error, 3 bus/node error, 4 a continuous run diverged
 (or `analyze --strict` found an unstable loop), 5 the controller stopped on a latched fault
-(docs/safety.md),
+(docs/safety.md), 6 `hil faults` found a fault not handled within its bound,
 130 interrupted.
 Every user-caused error prints one line `hil: error: ...`; results and frame logs
 written up to that point are kept (files are flushed and closed in `finally`).
@@ -174,6 +174,9 @@ def cmd_rig(args) -> int:
     exp = _experiment(args)
     bus_cfg = _bus_cfg(args, exp)
     core = exp.make_rig_core()
+    if args.inject:
+        from virtual_rig.injection import RigInjector
+        core.injector = RigInjector(args.inject, clock=time.monotonic)
     log = FrameLog(Path(args.log) if args.log else None)
     bus = open_bus(bus_cfg)
     err = None
@@ -214,6 +217,9 @@ def cmd_control(args) -> int:
     exp = _experiment(args)
     bus_cfg = _bus_cfg(args, exp)
     core = exp.make_controller_core()
+    if args.inject:
+        from hil.faults import inject_law
+        inject_law(core, args.inject)
     out = Path(args.out) if args.out else None
     log_path = Path(args.log) if args.log else (out / "frames.log" if out else None)
     log = FrameLog(log_path)
@@ -246,10 +252,11 @@ def cmd_control(args) -> int:
         raise
     finally:
         try:
-            off = core.enable_frame(False)             # leave the amplifiers disabled
-            bus.send(off)
-            off.timestamp, off.is_rx = time.time(), False
-            log(off)
+            # leave the amplifiers disabled and say so: a rig ends its run on SAFE_STOP
+            for off in (core.enable_frame(False), core.status_frame("SAFE_STOP")):
+                bus.send(off)
+                off.timestamp, off.is_rx = time.time(), False
+                log(off)
         except Exception:  # noqa: BLE001 - bus may already be gone; nothing else to do
             pass
         bus.shutdown()
@@ -266,6 +273,7 @@ def cmd_control(args) -> int:
                             "dry_run": dry, "would_command_frames": would_log.count if dry else 0,
                             "would_command_log": str(would_path) if would_path else None,
                             "deadline_misses": None, "realtime": rt_got,
+                            "injections": getattr(core, "injections", []),
                             "wall_s": time.monotonic() - wall0, "cpu_s": _cpu_s() - cpu0})
             res = core.results()
             write_results(out, res, summary)
@@ -603,6 +611,29 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_faults(args) -> int:
+    from hil.faults import format_table, in_netns_now, run_suite, suite_ok
+
+    out = Path(args.out)
+    if not in_netns_now():
+        if not private_netns_works():
+            raise BusError("hil faults: needs a private user+network namespace (unshare -rn) for its bus")
+        env = dict(os.environ, PSFB_FAULTS_NETNS="1")
+        cmd = in_private_netns([sys.executable, "-m", "hil", "faults", "--out", str(out),
+                                *sum((["--only", n] for n in args.only or []), [])])
+        return subprocess.call(cmd, stdin=subprocess.DEVNULL, env=env)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    rows = run_suite(out, args.only, dict(MULTICAST_BUS),
+                     progress=lambda line: print(line, file=sys.stderr, flush=True))
+    print("\n".join(format_table(rows)))
+    ok = suite_ok(rows)
+    print(f"[faults] {len(rows)} scenarios in {time.perf_counter() - t0:.0f} s: "
+          + ("every fault detected within its bound, no frame lost" if ok else "SOME FAULT NOT HANDLED (see above)")
+          + f"; {out / 'faults.json'}")
+    return 0 if ok else 6
+
+
 def cmd_hub(args) -> int:
     hub = LoopbackHub(port=args.port).start()
     print(f"loopback hub on 127.0.0.1:{hub.port}; use  bus: {json.dumps(hub.bus_cfg)}  (Ctrl-C stops)",
@@ -642,8 +673,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_sim)
     p = sub.add_parser("rig", help="run the virtual rig node on the configured bus")
     common(p)
-    p.add_argument("--log", help="also log the frames this node sees")
+    p.add_argument("--log", help="also log the frames this node sends")
     p.add_argument("--progress", action="store_true")
+    p.add_argument("--inject", action="append", metavar="KIND@T[:PARAM]",
+                   help="fault injection from run time T (virtual_rig/injection.py; `hil faults`)")
     p.set_defaults(func=cmd_rig)
     p = sub.add_parser("control", help="run the controller node on the configured bus")
     common(p)
@@ -652,6 +685,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dry-run", action="store_true",
                    help="decode the live sensor frames and run the law, but keep the amplifiers "
                         "disabled and send no command (they go to OUT/would_command.log)")
+    p.add_argument("--inject", action="append", metavar="KIND@T",
+                   help="fault injection into the law from run time T: law-nan, law-raise (`hil faults`)")
     p.set_defaults(func=cmd_control)
     p = sub.add_parser("run", help="spawn rig and controller processes over the bus, write results")
     common(p, out_required=True)
@@ -697,6 +732,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", type=float, help="load-cell noise in N (default: estimated from the log)")
     p.add_argument("--no-plot", action="store_true", help="no PNG")
     p.set_defaults(func=cmd_calibrate)
+    p = sub.add_parser("faults", help="fault-injection suite: each fault against rig + controller processes "
+                                      "over a real bus; prints detected / time to safe state / frames lost / final state")
+    p.add_argument("--out", default="runs/faults")
+    p.add_argument("--only", action="append", help="run only this scenario (repeatable)")
+    p.set_defaults(func=cmd_faults)
     p = sub.add_parser("hub", help="start a loopback CAN hub on 127.0.0.1 for two-terminal use")
     p.add_argument("--port", type=int, default=54701)
     p.set_defaults(func=cmd_hub)

@@ -79,7 +79,8 @@ class ControllerCoreBase:
             self.rig_state = int(dec.values["State"])
             self.rig_watchdog = bool(dec.values["WatchdogTripped"])
             self.rig_flags = dec.values
-            self.sup.rig_status(dec.values, now, self.k)
+            self.sup.rig_status(dec.values, now, self.k,
+                                all(dec.values[f"Enabled_{i + 1}"] for i in range(self.codec.layout.m)))
             return []
         got = self.assembler.feed(dec.name, dec.status, dec.counter, dec.values)
         if got is None:

@@ -61,8 +61,8 @@ class Limits:
     slack_s: float = 0.05             # ... for this long: a tendon went slack
     position_range: list = field(default_factory=list)   # per link/axis [lo, hi] in rad (tendon) or m (gap z)
     # plausibility of one period's step of a sensor (FrameClassifier "implausible")
-    max_link_speed_rad_s: float = 20.0
-    max_motor_speed_rad_s: float = 500.0          # ~4800 rpm, above the rig's motors' no-load speed
+    max_link_speed_rad_s: float = 100.0
+    max_motor_speed_rad_s: float = 1000.0
     max_gap_speed_m_s: float = 2.0
 
     @classmethod
@@ -139,9 +139,11 @@ class Supervisor:
             self.trip("e2e_errors", f"{len(self._errors)} frames not ok or lost within {self.s.e2e_window_s:g} s "
                       f"(last: {cls} {name})", now, k)
 
-    def rig_status(self, values: dict, now: float, k: int | None) -> None:
+    def rig_status(self, values: dict, now: float, k: int | None, all_enabled: bool) -> None:
+        """RIG_Status: the handshake (all of this rig's amplifiers enabled -> ARMED) and the
+        amplifier faults it reports."""
         if self.state not in ("RUNNING", "ARMED"):
-            if self.state == "INIT" and all(v for key, v in values.items() if key.startswith("Enabled_")):
+            if self.state == "INIT" and all_enabled:
                 self.armed()
             return
         if values.get("AmpFault"):

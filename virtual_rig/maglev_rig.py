@@ -44,7 +44,12 @@ class MaglevRigCore(RigCoreBase):
                                                + p.current_noise_a * self.rng.standard_normal())
         self.gap_out_of_range += grange != 0
         self.current_saturated += isat
-        return self.codec.encode_sensors(self.k & 0xF, gcode, grange, icode, isat)
+        frames = self.codec.encode_sensors(self.k & 0xF, gcode, grange, icode, isat)
+        if self.injector:
+            self.inject_period()
+            frames = self.injector.frames(self.k * self.T, frames, self.k & 0xF,
+                                          lambda c: self.codec.encode_sensors(c, gcode, grange, icode, isat))
+        return frames
 
     def status_values(self, state: str) -> dict:
         vals = super().status_values(state)

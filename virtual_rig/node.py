@@ -121,8 +121,10 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
     k = 0
 
     def poll(timeout):
-        msg = link.recv(timeout)
-        if msg is not None and core.handle(msg):
+        msg = link.recv(min(timeout, 0.002))          # <= 2 ms: the watchdog is checked in the wait
+        if msg is None:
+            core.check_watchdog()                      # nothing pending: silent for real
+        elif core.handle(msg):
             timing.command_recv[k] = time.monotonic()
         return msg
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from drivers.canio import new_transport_counts, transport_summary
+from drivers.frames import FrameClassifier
+from virtual_rig.injection import RigInjector
 
 RIG_STATES = {"INIT": 0, "WAITING": 1, "RUNNING": 2, "DONE": 3, "FAULT": 4}
 
@@ -51,13 +53,19 @@ class RigCoreBase:
         self.clock = None
         self.last_command_t: float | None = None
         self.watchdog_trip_t: float | None = None
+        self.watchdog_trip_times: list = []
         self.watchdog_s = float(watchdog_s)
         self.controller_stopped = False           # CTRL_Status SAFE_STOP seen: the run ended on it
+        self.classifier = FrameClassifier(codec.frames)
+        self.injector = RigInjector(None)
+        self.amp_fault = False
+        self.disable_t: float | None = None       # when an enabled amplifier was first disabled (clock)
 
     # ------------------------------------------------------------------ frames out
     def status_values(self, state: str) -> dict:
         vals = {"State": RIG_STATES[state], "Pacing": int(self.lockstep),
-                "WatchdogTripped": int(self.watchdog_tripped)}
+                "WatchdogTripped": int(self.watchdog_tripped), "AmpFault": int(self.amp_fault),
+                "RxErrors": min(255, self.classifier.errors)}
         for i in range(self.n_axes):
             vals[f"Enabled_{i + 1}"] = int(self.enabled[i])
             vals[f"Clamped_{i + 1}"] = int(self.clamped[i])
@@ -71,18 +79,17 @@ class RigCoreBase:
     # ------------------------------------------------------------------ frames in
     def handle(self, msg) -> bool:
         """Take one received frame. True when a complete command set for this period arrived."""
-        dec = self.codec.frames.decode(msg.arbitration_id, bytes(msg.data))
-        if dec is None:
-            self.counts["unknown_id"] += 1
+        cls, dec = self.classifier.classify(msg.arbitration_id, bytes(msg.data))
+        self.counts[cls] = self.counts.get(cls, 0) + 1
+        if cls != "ok":
             return False
-        if dec.status != "ok":
-            self.counts[dec.status] += 1
-            return False
-        self.counts["ok"] += 1
         if dec.name == "CTRL_AmpEnable":
             self.enable_seen = True
+            was_on = bool(self.enabled.any())
             for i in range(self.n_axes):
                 self.enabled[i] = bool(dec.values[f"Enable_{i + 1}"])
+            if was_on and not self.enabled.any() and self.disable_t is None and self.clock is not None:
+                self.disable_t = self.clock()
             if dec.values["ClearFault"]:
                 self.watchdog_tripped = False
                 self.missed = 0
@@ -110,8 +117,9 @@ class RigCoreBase:
 
     @property
     def output_on(self) -> np.ndarray:
-        """Per axis: the amplifier drives its set-point (enabled, watchdog not tripped)."""
-        return self.enabled & (not self.watchdog_tripped)
+        """Per axis: the amplifier drives its set-point (enabled, watchdog not tripped, no
+        amplifier fault)."""
+        return self.enabled & (not self.watchdog_tripped) & (not self.amp_fault)
 
     # ------------------------------------------------------------------ periods
     def integrate(self) -> None:
@@ -138,18 +146,29 @@ class RigCoreBase:
         self._account()
         self._close()
 
+    def inject_period(self) -> None:
+        """Rig-side fault injection of this period (virtual_rig/injection.py)."""
+        if self.injector and self.injector.amp_fault(self.k * self.T):
+            self.amp_fault = True
+
     def _account(self) -> None:
         if self.got_command:
             self.missed = 0
         else:
             self.missed += 1
             self.missed_command_periods += 1
-        if self.clock is not None:
-            now = self.clock()
-            silent = self.last_command_t is not None and now - self.last_command_t > self.watchdog_s
-        else:
-            now, silent = None, self.missed >= self.watchdog_periods
-        if silent and not self.watchdog_tripped:
+        if self.clock is None and self.missed >= self.watchdog_periods and not self.watchdog_tripped:
+            self.trip_watchdog(None)
+
+    def check_watchdog(self) -> None:
+        """Real time: trip when the last valid command set is older than watchdog_s. The
+        bus node calls this while it waits, each time a receive (<= 2 ms) found nothing
+        pending (a rig that was itself descheduled first reads the commands waiting in its
+        socket), so a silent controller is caught within watchdog_s + 2 ms of its last command."""
+        if self.clock is None or self.watchdog_tripped or self.last_command_t is None:
+            return
+        now = self.clock()
+        if now - self.last_command_t > self.watchdog_s:
             self.trip_watchdog(now)
 
     def trip_watchdog(self, now: float | None = None) -> None:
@@ -157,6 +176,7 @@ class RigCoreBase:
         self.watchdog_tripped = True
         self.watchdog_trips += 1
         self.watchdog_trip_t = now
+        self.watchdog_trip_times.append(now)
         self.latest[:] = 0
         self.applied[:] = 0
 
@@ -171,7 +191,11 @@ class RigCoreBase:
                 "missed_command_periods": int(self.missed_command_periods),
                 "watchdog_trips": int(self.watchdog_trips),
                 "watchdog_trip_t_monotonic": self.watchdog_trip_t,
+                "watchdog_trip_times_monotonic": list(self.watchdog_trip_times),
                 "controller_safe_stop": bool(self.controller_stopped),
+                "amp_disable_t_monotonic": self.disable_t,
+                "frame_classes": self.classifier.summary(),
+                "injections": self.injector.summary(),
                 "watchdog": ("time since the last valid command > " if self.clock is not None
                              else "consecutive periods without a command >= ")
                 + (f"{self.watchdog_s * 1e3:g} ms" if self.clock is not None else f"{self.watchdog_periods}"),

@@ -45,12 +45,19 @@ class TendonRigCore(RigCoreBase):
         q, _, th, _ = self.plant.split(x)
         f = self.plant.tension(x)
         noisy = f + p.cell_noise * self.rng.standard_normal(p.m)
+        inj = self.injector
+        if inj:
+            self.inject_period()
+            q, noisy = inj.tendon_values(self.k * self.T, q, noisy)
         links = [self.encoder.counts(v) for v in q]
         motors = [self.encoder.counts(v) for v in th]
         codes = [c.code(v) for c, v in zip(self.cells, noisy)]
-        return self.codec.encode_sensors(self.k & 0xF, links, motors, codes)
+        frames = self.codec.encode_sensors(self.k & 0xF, links, motors, codes)
+        if inj:
+            frames = inj.frames(self.k * self.T, frames, self.k & 0xF,
+                                lambda c: self.codec.encode_sensors(c, links, motors, codes))
+        return frames
 
-    # ------------------------------------------------------------------ physics
     def amplifier_torque(self, codes) -> np.ndarray:
         tau = np.zeros(self.p.m)
         for i, c in enumerate(codes):

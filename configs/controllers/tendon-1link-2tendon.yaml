@@ -78,5 +78,8 @@ limits:
   tension_slack_n: 0.05
   slack_s: 0.05
   link_range_rad: [[-3.0, 3.0]]
-  max_link_speed_rad_s: 20.0        # an encoder step above this in one period is implausible
-  max_motor_speed_rad_s: 500.0      # (the Ch.5 runs: links <= 0.8 rad/s, motors <= 15 rad/s)
+  # an encoder step above this speed in one period is implausible: 5x what a violent
+  # closed-loop motion of this rig reached (links ~20 rad/s); the motors' bound is the
+  # 16-bit wire's (+-32767 counts per period at 100 Hz)
+  max_link_speed_rad_s: 100.0
+  max_motor_speed_rad_s: 1000.0
