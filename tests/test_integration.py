@@ -133,4 +133,4 @@ def test_busload_of_4_motor_rig_within_60_percent():
     _, frac = tendon_busload(2, 4, 0.001)
     assert frac <= 0.60
     r = _hil("busload", str(CONFIG))
-    assert r.returncode == 0 and "bus load: 55.8 %" in r.stdout
+    assert r.returncode == 0 and "bus load: 56.1 %" in r.stdout

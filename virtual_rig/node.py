@@ -121,7 +121,7 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
     k = 0
 
     def poll(timeout):
-        msg = link.recv(min(timeout, 0.002))          # <= 2 ms: the watchdog is checked in the wait
+        msg = link.recv(min(timeout, 0.001))          # <= 1 ms: the watchdog is checked in the wait
         if msg is None:
             core.check_watchdog()                      # nothing pending: silent for real
         elif core.handle(msg):

@@ -162,9 +162,9 @@ class RigCoreBase:
 
     def check_watchdog(self) -> None:
         """Real time: trip when the last valid command set is older than watchdog_s. The
-        bus node calls this while it waits, each time a receive (<= 2 ms) found nothing
+        bus node calls this while it waits, each time a receive (<= 1 ms) found nothing
         pending (a rig that was itself descheduled first reads the commands waiting in its
-        socket), so a silent controller is caught within watchdog_s + 2 ms of its last command."""
+        socket), so a silent controller is caught within watchdog_s + 1 ms of its last command."""
         if self.clock is None or self.watchdog_tripped or self.last_command_t is None:
             return
         now = self.clock()

@@ -1,0 +1,285 @@
+"""Safety and fault tolerance (issue 6): frame classification, supervision, reactions, the
+frame log after SIGKILL, property-based bad input, bad configs, and the fault suite."""
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import can
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from conftest import CONFIG, ROOT
+from drivers.frames import FRAME_CLASSES, PROFILE2_CRC, FrameClassifier, FrameSet
+from hil.bus import private_netns_works
+from hil.config import load_experiment
+from hil.offline import run_offline
+from hil.supervisor import Limits, SupervisionSettings, Supervisor
+
+TENDON, MAGLEV = FrameSet("tendon_rig"), FrameSet("maglev")
+
+
+def _frame(fs, name, values, counter):
+    m = fs.message(name, values, counter)
+    return m.arbitration_id, bytes(m.data)
+
+
+# ----------------------------------------------------------------------------- classification
+def test_every_class_of_the_classifier():
+    c = FrameClassifier(TENDON, {("RIG_EncoderA", "LinkCount_1"): (100, 16)})
+    enc = lambda v, n: _frame(TENDON, "RIG_EncoderA", {"LinkCount_1": v}, n)      # noqa: E731
+    assert c.classify(*enc(10, 1))[0] == "ok"
+    assert c.classify(*enc(20, 1))[0] == "repeated"
+    assert c.classify(*enc(30000, 2))[0] == "implausible"      # a jump no link makes in a period
+    assert c.classify(*enc(60, 3))[0] == "ok"                  # the reference stayed: the glitch is dropped
+    assert c.classify(*enc(-32700, 4))[0] == "implausible"
+    fid, data = enc(70, 5)
+    bad = bytearray(data)
+    bad[0] ^= 1
+    assert c.classify(fid, bytes(bad))[0] == "crc"
+    assert c.classify(fid, data[:-1])[0] == "dlc"
+    assert c.classify(0x7FF, b"\x00" * 8)[0] == "unknown_id"
+    assert c.classify(*_frame(TENDON, "CTRL_AmpCommandA", {"Current_1": 3000}, 1))[0] == "out_of_range"   # 15 A
+    assert c.classify(*enc(90, 9))[0] == "ok"                  # 6..8 never arrived, 5 only with a bad CRC
+    assert c.lost == 4
+    assert sum(c.counts.values()) == 10 and c.errors == 7
+
+
+def test_wrapping_encoder_step_is_plausible():
+    c = FrameClassifier(TENDON, {("RIG_EncoderA", "LinkCount_1"): (100, 16)})
+    assert c.classify(*_frame(TENDON, "RIG_EncoderA", {"LinkCount_1": 32760}, 0))[0] == "ok"
+    assert c.classify(*_frame(TENDON, "RIG_EncoderA", {"LinkCount_1": -32760}, 1))[0] == "ok"    # +16 counts
+
+
+@pytest.mark.parametrize("fs", [TENDON, MAGLEV], ids=["tendon", "maglev"])
+@settings(max_examples=400, deadline=None)
+@given(data=st.data())
+def test_random_frames_are_all_classified(fs, data):
+    c = FrameClassifier(fs)
+    ids = sorted(fs.by_id) + [0, 0x7FF, 0x123]
+    n = data.draw(st.integers(1, 40))
+    for _ in range(n):
+        fid = data.draw(st.sampled_from(ids))
+        payload = bytearray(data.draw(st.binary(min_size=0, max_size=8)))
+        codec = fs.by_id.get(fid)
+        if codec is not None and len(payload) == codec.length and data.draw(st.booleans()):
+            payload[0] = PROFILE2_CRC(bytes(payload), codec.data_id)      # a valid CRC: deeper paths
+        cls, _ = c.classify(fid, bytes(payload))
+        assert cls in FRAME_CLASSES
+    assert sum(c.counts.values()) == n
+
+
+def _random_frames(fs, data, n):
+    ids = sorted(fs.by_id) + [0x7FF]
+    for _ in range(n):
+        fid = data.draw(st.sampled_from(ids))
+        codec = fs.by_id.get(fid)
+        size = codec.length if codec is not None and data.draw(st.booleans()) else data.draw(st.integers(0, 8))
+        payload = bytearray(data.draw(st.binary(min_size=size, max_size=size)))
+        if codec is not None and len(payload) == codec.length and len(payload) > 0:
+            payload[0] = PROFILE2_CRC(bytes(payload), codec.data_id)
+        yield can.Message(arbitration_id=fid, data=bytes(payload), is_extended_id=False)
+
+
+@pytest.mark.parametrize("config", ["tendon-2link-4motor", "maglev-zd1"])
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_random_frames_into_both_nodes_cores(config, data):
+    """Random ids, DLCs and payloads (half with a valid E2E CRC) into the rig core and the
+    controller core: nothing raises, every frame is classified, a garbage sensor set ends in
+    a latched fault (with zero commands) or a normal period, never in an exception."""
+    exp = load_experiment(config)
+    rig, ctrl = exp.make_rig_core(), exp.make_controller_core()
+    n = data.draw(st.integers(1, 30))
+    for msg in _random_frames(ctrl.codec.frames, data, n):
+        rig.handle(msg)
+        for reply in ctrl.handle(msg, 0.0):
+            assert reply.arbitration_id in ctrl.codec.frames.by_id
+    assert sum(ctrl.classifier.counts.values()) == n
+    assert sum(rig.classifier.counts.values()) == n
+
+
+# ----------------------------------------------------------------------------- supervisor
+def _sup(**kw):
+    return Supervisor(SupervisionSettings(**kw), Limits(position_range=[(-3, 3)]), 0.01,
+                      {"A": 0.01, "B": 0.01}, timeouts_active=True)
+
+
+def test_state_machine_latches_and_needs_an_explicit_reset():
+    s = _sup()
+    assert s.state == "INIT"
+    s.rig_status({"Enabled_1": 1}, 0.0, 0, all_enabled=True)
+    s.commanded()
+    assert s.state == "RUNNING"
+    s.measurement(5, 0.05, position=[3.5])
+    assert s.state == "FAULT" and s.fault == "position_range"
+    s.measurement(6, 0.06, position=[0.0])                  # the condition is gone ...
+    s.trip("law_exception", "x", 0.06, 6)                   # ... and nothing overwrites the first fault
+    assert s.state == "FAULT" and s.fault == "position_range"
+    s.after_period(5 + s.safe_stop_periods, 0.2)
+    assert s.state == "SAFE_STOP"
+    s.reset()
+    assert s.state == "INIT" and s.fault == "none"
+    with pytest.raises(RuntimeError):
+        s.reset()                                           # nothing latched: no reset
+
+
+def test_stale_message_and_e2e_window():
+    s = _sup(timeout_cycles=2.5, e2e_max_errors=3, e2e_window_s=0.05)
+    for name in ("A", "B"):
+        s.frame(name, "ok", 0, 1.000, 0)
+    assert s.check_timeouts(1.020, 2) == pytest.approx(0.005)
+    s.frame("A", "ok", 0, 1.020, 2)
+    s.check_timeouts(1.024, 2, trip=False)
+    assert not s.faulted                                    # a node only trips with nothing pending
+    s.check_timeouts(1.026, 2)
+    assert s.fault == "sensor_timeout" and "B" in s.reason
+    s2 = _sup(e2e_max_errors=3, e2e_window_s=0.05)          # 5 periods
+    for k in range(10):
+        s2.frame("A", "crc" if k % 2 else "ok", 0, k * 0.01, k)       # 2 bad in any 5 periods: fine
+    assert not s2.faulted
+    s2.frame("A", "ok", 3, 0.1, 10)                        # 3 frames lost at once
+    assert s2.fault == "e2e_errors"
+
+
+def test_slack_needs_its_duration_and_high_tension_trips_at_once():
+    s = Supervisor(SupervisionSettings(), Limits(slack_s=0.03), 0.01, {}, timeouts_active=False)
+    for k in range(2):
+        s.measurement(k, k * 0.01, tension=[0.0, 5.0])
+    assert not s.faulted
+    s.measurement(2, 0.02, tension=[0.0, 5.0])
+    assert s.fault == "tension_slack"
+    s = Supervisor(SupervisionSettings(), Limits(), 0.01, {}, timeouts_active=False)
+    s.measurement(0, 0.0, tension=[5.0, 45.1])
+    assert s.fault == "tension_high"
+
+
+def test_law_nan_offline_gives_zero_commands_and_a_safe_stop():
+    exp = load_experiment("tendon-2link-4motor").with_overrides(duration=2.0)
+    rig, ctrl = exp.make_rig_core(), exp.make_controller_core()
+    step = ctrl.law.step
+
+    def nan_after_1s(t, meas):
+        cmd = step(t, meas)
+        if t >= 1.0:
+            cmd.tau = np.full(len(cmd.tau), np.nan)
+        return cmd
+    ctrl.law.step = nan_after_1s
+    from hil import offline
+    make = offline.make_cores
+    offline.make_cores = lambda e, law_name=None: (rig, ctrl)
+    try:
+        rig, ctrl = run_offline(exp)
+    finally:
+        offline.make_cores = make
+    s = ctrl.summary()["supervision"]
+    assert s["fault"] == "law_nonfinite" and s["state"] == "SAFE_STOP" and s["fault_period"] == 1000
+    tau = ctrl.results()["tau"]
+    assert len(tau) == 1000 + ctrl.sup.safe_stop_periods + 1          # the loop ended at SAFE_STOP
+    assert np.all(tau[1000:] == 0.0) and np.abs(tau[:1000]).max() > 0
+
+
+# ----------------------------------------------------------------------------- frame log
+def test_frame_log_after_sigkill_holds_all_but_the_last_flush_interval(tmp_path):
+    """A process writing a candump log through FrameLog (flush every 0.1 s) is killed with
+    SIGKILL: every frame it wrote more than 0.1 s (+ scheduling margin) before the kill is in
+    the file, and every complete line parses."""
+    log = tmp_path / "f.log"
+    stamps = tmp_path / "stamps.txt"
+    code = textwrap.dedent(f"""
+        import time, can
+        from hil.control_node import FrameLog
+        log = FrameLog({str(log)!r}, flush_s=0.1)
+        out = open({str(stamps)!r}, "w", buffering=1)
+        k = 0
+        while True:
+            m = can.Message(arbitration_id=0x100, data=k.to_bytes(4, "little"), is_extended_id=False)
+            m.timestamp = time.time()
+            log(m)
+            out.write(f"{{k}} {{m.timestamp}}\\n")
+            k += 1
+            time.sleep(0.001)
+    """)
+    p = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT)
+    time.sleep(1.5)
+    t_kill = time.time()
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    written = [ln.split() for ln in stamps.read_text().splitlines() if len(ln.split()) == 2]
+    lines = log.read_text().splitlines()
+    got = set()
+    for ln in lines[:-1]:
+        parts = ln.split()
+        assert parts[2].startswith("100#")                   # complete lines parse
+        got.add(int.from_bytes(bytes.fromhex(parts[2].split("#")[1]), "little"))
+    must = [int(k) for k, ts in written if float(ts) < t_kill - 0.1 - 0.05]
+    assert len(must) > 200
+    assert all(k in got for k in must)
+
+
+# ----------------------------------------------------------------------------- configs
+RIG = str(ROOT / "configs" / "rigs" / "tendon-2link-4motor.yaml")
+CTRL = str(ROOT / "configs" / "controllers" / "tendon-2link-4motor.yaml")
+BAD_CONFIGS = [
+    ("missing key", {"name": "x", "rig": RIG, "controller_file": CTRL, "trajectory": {"links": []}},
+     "controller: missing required key"),
+    ("wrong type", {"base": str(CONFIG), "run": {"period_s": "fast"}}, "period_s: expected a number"),
+    ("negative mass", {"base": str(CONFIG), "rig_overrides": {"links": {"params": {"p1": -0.006}}}}, "p1"),
+    ("singular Jacobian", {"base": str(CONFIG), "controller_overrides":
+                           {"model": {"jacobian_pattern": [[0, 0, 0, 0], [0, 0, 0, 0]]}}}, "jacobian_pattern"),
+    ("unknown controller", {"base": str(CONFIG), "controller": "nope"}, "unknown law"),
+    ("unknown rig kind", {"base": str(CONFIG), "kind": "hovercraft"}, "unknown rig kind"),
+    ("bad limits", {"base": str(CONFIG), "controller_overrides": {"limits": {"link_range_rad": [[1, 0], [0, 1]]}}},
+     "is empty"),
+    ("bad supervision", {"base": str(CONFIG), "run": {"supervision": {"timeout_cycles": -1}}}, "timeout_cycles"),
+    ("not a mapping", "just a string", "expected a mapping"),
+]
+
+
+@pytest.mark.parametrize("label, cfg, text", BAD_CONFIGS, ids=[b[0] for b in BAD_CONFIGS])
+def test_bad_configs_one_line_exit_2(tmp_path, label, cfg, text):
+    path = tmp_path / "bad.yaml"
+    path.write_text(json.dumps(cfg))
+    r = subprocess.run([sys.executable, "-m", "hil", "sim", "--config", str(path), "--out", str(tmp_path / "o"),
+                        "--duration", "0.01", "--no-plot"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 2, (label, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hil: error:") and text in lines[0], (label, r.stderr)
+
+
+# ----------------------------------------------------------------------------- fault suite
+needs_netns = pytest.mark.skipif(not (shutil.which("unshare") and shutil.which("ip") and private_netns_works()),
+                                 reason="needs unprivileged user+network namespaces")
+
+
+@pytest.mark.netns
+@pytest.mark.slow
+@needs_netns
+def test_fault_suite_every_fault_detected_within_its_bound(tmp_path):
+    """`hil faults`: 15 faults against rig + controller processes over udp_multicast in a
+    private network namespace; each detected, within its bound, no frame lost."""
+    out = tmp_path / "faults"
+    r = subprocess.run([sys.executable, "-m", "hil", "faults", "--out", str(out)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=900, env=dict(os.environ))
+    print(r.stdout)
+    rows = json.loads((out / "faults.json").read_text())
+    assert len(rows) == 15
+    for row in rows:
+        assert row["detected"], row
+        assert row["within_bound"], row
+        assert row["frames_lost"] == 0 and row["frames_checked"] > 100, row
+    assert r.returncode == 0, r.stderr[-2000:]
+    kill = {row["scenario"]: row for row in rows}
+    assert kill["kill-controller"]["time_to_safe_s"] <= 0.020
+    assert kill["kill-rig"]["time_to_safe_s"] <= 0.030
+    # results survive every fault the node survives
+    for name, row in kill.items():
+        if name != "kill-controller":
+            assert row["files"]["summary.json"] and row["files"]["results.npz"], row
+        if name not in ("kill-rig",):
+            assert row["files"]["rig.json"], row
