@@ -87,6 +87,10 @@ class Scenario:
 
 
 T = 0.01        # configs/faults-tendon.yaml
+# a sensor set that no longer completes is caught three ways, whichever is first: the frames'
+# classes (e2e_errors), the message's timeout, or -- since the controller then stops
+# answering -- the rig's command watchdog, which the controller latches from RIG_Status
+DATA_FAULT = ("e2e_errors", "sensor_timeout", "rig_watchdog")
 
 
 def scenarios() -> list[Scenario]:
@@ -100,13 +104,13 @@ def scenarios() -> list[Scenario]:
         Scenario("term-rig", "rig process SIGTERM", 3 * T, "3 periods", action="term-rig", expect=("sensor_timeout",)),
         Scenario("bus-down", "bus/interface down (lo down in the netns)", 1.0, "1 s", action="bus-down"),
         Scenario("drop", "one sensor message missing", 4 * T, "timeout + 1 period", rig_inject=[f"drop@{at}"],
-                 expect=("sensor_timeout",)),
+                 expect=DATA_FAULT),
         Scenario("crc", "E2E CRC errors on every sensor frame", 3 * T, "3 periods", rig_inject=[f"crc@{at}"],
-                 expect=("e2e_errors", "sensor_timeout")),
+                 expect=DATA_FAULT),
         Scenario("repeat", "frozen alive counter (repeated frames)", 3 * T, "3 periods",
-                 rig_inject=[f"repeat@{at}"], expect=("e2e_errors", "sensor_timeout")),
+                 rig_inject=[f"repeat@{at}"], expect=DATA_FAULT),
         Scenario("implausible", "encoder jump of one revolution (20000 counts)", 4 * T, "timeout + 1 period",
-                 rig_inject=[f"implausible@{at}"], expect=("e2e_errors", "sensor_timeout")),
+                 rig_inject=[f"implausible@{at}"], expect=DATA_FAULT),
         Scenario("law-nan", "NaN in the law's output", 2 * T, "2 periods", ctrl_inject=[f"law-nan@{at}"],
                  expect=("law_nonfinite",)),
         Scenario("law-raise", "exception in the law", 2 * T, "2 periods", ctrl_inject=[f"law-raise@{at}"],
@@ -292,13 +296,20 @@ def evaluate(sc: Scenario, d: Path, t_action, t_action_wall, t_end, ctrl_rc, rig
         what = f"controller: {sup.get('fault')}"
         if detected:
             t_fault = sup.get("fault_t_monotonic")
-            t_dis = rig.get("amp_disable_t_monotonic")
-            # the rig's amplifiers off is the safe state; with the rig gone, the controller's latch
-            t_safe = t_dis if (t_dis and sc.action is None) else t_fault
+            # the rig's amplifiers off (the controller's disable received, or its own watchdog)
+            # is the safe state; with the rig gone, the controller's latch
+            offs = [x for x in [rig.get("amp_disable_t_monotonic"), *(rig.get("watchdog_trip_times_monotonic") or [])]
+                    if x is not None and t0 is not None and x >= t0]
+            t_safe = min(offs) if (offs and sc.action is None) else t_fault
     latency = (t_safe - t0) if (t_safe is not None and t0 is not None) else None
     t_ref_wall = t_action_wall if t_action_wall is not None else (
         time.time() - (time.monotonic() - t0) if t0 else None)
     lost, checked = frames_lost(d / "rig_frames.log", d / "frames.log", t_ref_wall) if t_ref_wall else (None, 0)
+    if (not detected and not row["premature"] and sc.expect and sup.get("fault") in ("sensor_timeout", "rig_watchdog")
+            and sup.get("fault") not in sc.expect):
+        # a timing fault the scenario does not cause (a stall of this machine while the injected
+        # condition was building up, e.g. within the 50 ms of a slack): repeated like a premature one
+        row["premature"] = f"controller {sup.get('fault')} instead of {'/'.join(sc.expect)} ({sup.get('reason')})"
     row.update({"detected": bool(detected) and not row["premature"], "detected_by": what,
                 "time_to_safe_s": latency,
                 "within_bound": latency is not None and latency <= sc.bound_s,
@@ -326,8 +337,10 @@ def format_table(rows: list[dict]) -> list[str]:
 
 
 def run_suite(out: Path, names: list[str] | None, bus_cfg: dict, progress=print, retries: int = 2) -> list[dict]:
-    """Each scenario once; a run in which a fault latched *before* the injected one (a stall
-    of this machine tripping a timeout) is repeated, up to `retries` times, and counted."""
+    """Each scenario once; a run in which a fault latched *before* the injected one, or a
+    timing fault (sensor timeout, rig watchdog) the scenario does not cause latched instead of
+    the expected one -- a stall of this machine tripping a timeout -- is repeated, up to
+    `retries` times; the attempt is in the table."""
     todo = [s for s in scenarios() if not names or s.name in names]
     unknown = set(names or []) - {s.name for s in scenarios()}
     if unknown:

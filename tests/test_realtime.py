@@ -121,7 +121,10 @@ def test_realtime_run_records_its_timing(tmp_path):
     record (every period stamped by both nodes), the real-time set-up each node obtained
     and its CPU time; timing.png is drawn."""
     path = tmp_path / "rt.yaml"
-    path.write_text(yaml.safe_dump({"base": str(CONFIG), "run": {"period_s": 0.01, "watchdog_s": 0.25}}))
+    # the open-loop replay law lets the links drift past the +-3 rad supervision limit: this
+    # test is about the timing record, so no link-range supervision here
+    path.write_text(yaml.safe_dump({"base": str(CONFIG), "run": {"period_s": 0.01, "watchdog_s": 0.25},
+                                    "controller_overrides": {"limits": {"link_range_rad": [[-100, 100], [-100, 100]]}}}))
     out = tmp_path / "rt"
     r = _hil("run", "--config", str(path), "--controller", "replay", "--duration", "3.0", "--pacing",
              "realtime", "--out", str(out), "--bus-json", json.dumps(MULTICAST_BUS), netns=True)
