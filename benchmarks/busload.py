@@ -6,7 +6,8 @@ For every packaged experiment: the frames of its layout at the configured period
 status/enable frames at their DBC cycle times, each at its worst-case bit-stuffed length
 (hil/busload.py: 47 + 8n bits + floor((34 + 8n - 1)/4) stuff bits for an 11-bit id), as a
 share of the bit rate; and the highest control rate the bus would carry at 100 % (the
-physical limit) and at a 60 % planning margin.
+physical limit) and at a 60 % planning margin; last column: the same frames without the E2E
+header (CRC byte + alive counter), i.e. what E2E protection costs.
 """
 from __future__ import annotations
 
@@ -22,12 +23,13 @@ def main() -> int:
     args = ap.parse_args()
     print(f"worst-case bus load at {args.bitrate / 1e6:g} Mbit/s (bit-stuffed frames)")
     print(f"{'config':<36} {'n':>2} {'m':>2} {'rate':>7} {'frames/s':>9} {'kbit/s':>8} {'load':>7} "
-          f"{'max rate @100%':>15} {'@60%':>7}")
+          f"{'max rate @100%':>15} {'@60%':>7} {'no E2E':>7}")
     for path in sorted(packaged_configs_dir().glob("*.yaml")):
         exp = load_experiment(path)
         if exp.raw.get("continuous") is not None:
             continue
         rows, load = experiment_busload(exp, int(args.bitrate))
+        _, load_plain = experiment_busload(exp, int(args.bitrate), e2e=False)
         n, m = (exp.model.n, exp.model.m) if exp.kind == "tendon" else ("-", "-")
         fps = sum(r[3] for r in rows)
         bits = sum(r[4] for r in rows)
@@ -36,7 +38,7 @@ def main() -> int:
         max100 = (args.bitrate - fixed) / periodic
         max60 = (0.6 * args.bitrate - fixed) / periodic
         print(f"{path.stem:<36} {n:>2} {m:>2} {1 / exp.run.period_s:>6g}H {fps:>9.0f} "
-              f"{bits / 1e3:>8.1f} {100 * load:>6.1f}% {max100:>13.0f}Hz {max60:>6.0f}Hz")
+              f"{bits / 1e3:>8.1f} {100 * load:>6.1f}% {max100:>13.0f}Hz {max60:>6.0f}Hz {100 * load_plain:>6.1f}%")
     return 0
 
 

@@ -16,17 +16,28 @@ def frame_bits_worst(dlc: int, extended: bool = False) -> int:
     return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
 
 
+def dlc_without_e2e(codec) -> int:
+    """The DLC a message would need without its E2E header (CRC byte + 4-bit counter in
+    bits 0..11): its other signals moved down by those 12 bits."""
+    end = max((s.start + s.length for s in codec.msg.signals if s.name not in ("CRC", "Counter")), default=12)
+    return max(1, -(-(end - 12) // 8))
+
+
 def busload(frames: FrameSet, periodic: list[str], period_s: float, bitrate: int = 1_000_000,
-            cyclic=("RIG_Status", "CTRL_Status", "CTRL_AmpEnable")):
+            cyclic=("RIG_Status", "CTRL_Status", "CTRL_AmpEnable"), e2e: bool = True):
     """Rows (name, dlc, bits, rate_hz, bit/s) and the total fraction of the bit rate: the
-    `periodic` messages once per control period, the `cyclic` ones at their DBC cycle time."""
+    `periodic` messages once per control period, the `cyclic` ones at their DBC cycle time;
+    e2e False: the same frames without their E2E header (the overhead figure)."""
     rows = []
+
+    def dlc(c):
+        return c.length if e2e else dlc_without_e2e(c)
     for name in periodic:
         c = frames[name]
-        rows.append((name, c.length, frame_bits_worst(c.length), 1.0 / period_s))
+        rows.append((name, dlc(c), frame_bits_worst(dlc(c)), 1.0 / period_s))
     for name in cyclic:
         c = frames[name]
-        rows.append((name, c.length, frame_bits_worst(c.length), 1000.0 / c.cycle_time_ms))
+        rows.append((name, dlc(c), frame_bits_worst(dlc(c)), 1000.0 / c.cycle_time_ms))
     rows = [(nm, dlc, bits, hz, bits * hz) for nm, dlc, bits, hz in rows]
     total = sum(r[4] for r in rows)
     return rows, total / bitrate
@@ -37,8 +48,9 @@ def tendon_busload(n: int, m: int, period_s: float, bitrate: int = 1_000_000):
     return busload(FrameSet(DBC_NAME), lay.sensor_messages + lay.command_messages, period_s, bitrate)
 
 
-def experiment_busload(exp, bitrate: int = 1_000_000):
+def experiment_busload(exp, bitrate: int = 1_000_000, e2e: bool = True):
     """busload of an experiment's rig (either kind), from the codec its controller uses."""
     codec = exp.controller_codec()
     lay = codec.layout
-    return busload(codec.frames, list(lay.sensor_messages) + list(lay.command_messages), exp.run.period_s, bitrate)
+    return busload(codec.frames, list(lay.sensor_messages) + list(lay.command_messages), exp.run.period_s,
+                   bitrate, e2e=e2e)

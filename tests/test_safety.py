@@ -283,3 +283,14 @@ def test_fault_suite_every_fault_detected_within_its_bound(tmp_path):
             assert row["files"]["summary.json"] and row["files"]["results.npz"], row
         if name not in ("kill-rig",):
             assert row["files"]["rig.json"], row
+
+
+def test_e2e_overhead_in_bus_load():
+    """The E2E header (CRC byte + 4-bit counter) costs 56.1 - 49.9 = 6.2 points of the
+    4-motor rig's 1 kHz bus load (benchmarks/busload.py prints every configuration)."""
+    from hil.busload import dlc_without_e2e, experiment_busload
+    exp = load_experiment("tendon-2link-4motor")
+    assert dlc_without_e2e(TENDON["RIG_EncoderA"]) == 6 and dlc_without_e2e(TENDON["CTRL_AmpEnable"]) == 1
+    _, with_e2e = experiment_busload(exp)
+    _, plain = experiment_busload(exp, e2e=False)
+    assert round(100 * with_e2e, 1) == 56.1 and round(100 * plain, 1) == 49.9
