@@ -156,9 +156,16 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
                 msg = bus.recv(timeout=timeout)
             except can.CanError as exc:
                 raise ControlNodeError(f"bus receive failed: {exc}") from None
-            if msg is None:
-                if started:
+            if msg is None and started and sup.check_timeouts(time.monotonic(), core.k, trip=False) <= 0:
+                # about to trip: one last non-blocking look, since this process may have been
+                # descheduled between the receive's timeout and now while frames came in
+                try:
+                    msg = bus.recv(timeout=0.0)
+                except can.CanError as exc:
+                    raise ControlNodeError(f"bus receive failed: {exc}") from None
+                if msg is None:
                     sup.check_timeouts(time.monotonic(), core.k)     # nothing pending: stale for real
+            if msg is None:
                 continue
             if msg.is_error_frame:
                 deferred.append(msg)

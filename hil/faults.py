@@ -2,7 +2,7 @@
 
 Every scenario runs the rig and the controller as two processes over a real bus
 (udp_multicast in a private network namespace, which `hil faults` enters itself), real-time
-pacing (configs/faults-tendon.yaml: 100 Hz, command watchdog 10 ms), injects one fault, and
+pacing (configs/faults-tendon.yaml: 200 Hz, command watchdog 15 ms), injects one fault, and
 reads back what each node recorded (rig.json, summary.json, both frame logs):
 
     detected        the node that should notice did, with the expected fault/reaction
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -86,7 +87,7 @@ class Scenario:
     at_s: float = 2.0
 
 
-T = 0.01        # configs/faults-tendon.yaml
+T = 0.005       # configs/faults-tendon.yaml
 # a sensor set that no longer completes is caught three ways, whichever is first: the frames'
 # classes (e2e_errors), the message's timeout, or -- since the controller then stops
 # answering -- the rig's command watchdog, which the controller latches from RIG_Status
@@ -261,7 +262,9 @@ def premature(sc: Scenario, rig: dict, ctl: dict, t0) -> str | None:
     """A fault latched before the injected one began (an environment stall), or None."""
     sup = ctl.get("supervision", {})
     if t0 is None:
-        return None
+        # the injection never began: the run ended before it, on something else
+        return f"ended before the fault ({sup.get('fault')}: {sup.get('reason')})" if sup.get("fault") not in (None, "none") \
+            else None
     # a controller fault is stamped with the receive time of the period's last frame, which
     # precedes an injection stamped inside that period's law step: one period of tolerance
     if sup.get("fault_t_monotonic") and sup["fault_t_monotonic"] < t0 - T:
@@ -336,7 +339,7 @@ def format_table(rows: list[dict]) -> list[str]:
     return out
 
 
-def run_suite(out: Path, names: list[str] | None, bus_cfg: dict, progress=print, retries: int = 2) -> list[dict]:
+def run_suite(out: Path, names: list[str] | None, bus_cfg: dict, progress=print, retries: int = 4) -> list[dict]:
     """Each scenario once; a run in which a fault latched *before* the injected one, or a
     timing fault (sensor timeout, rig watchdog) the scenario does not cause latched instead of
     the expected one -- a stall of this machine tripping a timeout -- is repeated, up to
@@ -354,6 +357,10 @@ def run_suite(out: Path, names: list[str] | None, bus_cfg: dict, progress=print,
             if not row["premature"]:
                 break
             progress(f"[faults] {sc.name}: {row['premature']}; again ({attempt} of {retries + 1})")
+            kept = out / f"{sc.name}-attempt{attempt}"           # kept for a look, not reused
+            if kept.exists():
+                shutil.rmtree(kept)
+            (out / sc.name).rename(kept)
         rows.append(row)
     (out / "faults.json").write_text(json.dumps(rows, indent=2) + "\n")
     return rows

@@ -135,17 +135,22 @@ def parse_candump(text: str) -> list[tuple[float, int, bytes]]:
     return out
 
 
-def wait_for_frames(frame_id: int, count: int, timeout_s: float = 300.0) -> None:
-    """Block until `count` frames with `frame_id` went over vcan0 (a python-can peer)."""
+def wait_for_frames(frame_id: int, count: int, timeout_s: float = 300.0):
+    """Block until `count` frames with `frame_id` went over vcan0 (a python-can peer);
+    returns the last one."""
     import can
     with can.Bus(interface="socketcan", channel=IFACE,
                  can_filters=[{"can_id": frame_id, "can_mask": 0x7FF}]) as bus:
         deadline = time.monotonic() + timeout_s
         seen = 0
+        last = None
         while seen < count:
             assert time.monotonic() < deadline, f"only {seen} frames 0x{frame_id:X} within {timeout_s} s"
-            if bus.recv(timeout=1.0) is not None:
+            msg = bus.recv(timeout=1.0)
+            if msg is not None:
                 seen += 1
+                last = msg
+        return last
 
 
 def codec_and_frames():
@@ -284,13 +289,16 @@ def test_cansend_amplifier_disable_zeroes_torque_until_the_controller_reenables(
     exp, codec, rf = codec_and_frames()
     m = exp.model.m
     vals = {f"Enable_{i + 1}": 0 for i in range(m)} | {"ClearFault": 0}
-    disable = codec.message("CTRL_AmpEnable", vals, 0)
-    bad = bytearray(disable.data)
-    bad[0] ^= 0x55
     out = tmp_path / "run"
     nodes = Nodes(out, "pid", 0.35)
     try:
         wait_for_frames(rf["RIG_EncoderA"].frame_id, 120)
+        # the controller's next enable (period 200): an injected frame with the alive counter of
+        # the controller's last or next enable would be rejected as "repeated" (docs/safety.md)
+        last = wait_for_frames(rf["CTRL_AmpEnable"].frame_id, 1)
+        disable = codec.message("CTRL_AmpEnable", vals, ((last.data[1] & 0xF) + 8) & 0xF)
+        bad = bytearray(disable.data)
+        bad[0] ^= 0x55
         subprocess.run(["cansend", IFACE, f"{disable.arbitration_id:03X}#{bytes(bad).hex()}"], check=True)
         subprocess.run(["cansend", IFACE, cansend_string(disable)], check=True)
     finally:
@@ -301,7 +309,7 @@ def test_cansend_amplifier_disable_zeroes_torque_until_the_controller_reenables(
     assert rig["frames"]["crc"] == 1
     truth = np.load(out / "rig_truth.npz")
     on = truth["amp_enabled"]
-    assert on.shape == (350, m) and on[:110].all()           # enabled before the injection
+    assert on.shape == (350, m) and on[:190].all()           # enabled before the injection
     off = np.flatnonzero(~on.all(axis=1))
     assert len(off) > 0, "the injected disable had no effect"
     assert np.all(np.diff(off) == 1), "one contiguous disabled window"

@@ -122,9 +122,11 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
 
     def poll(timeout):
         msg = link.recv(min(timeout, 0.001))          # <= 1 ms: the watchdog is checked in the wait
-        if msg is None:
-            core.check_watchdog()                      # nothing pending: silent for real
-        elif core.handle(msg):
+        if msg is None and core.watchdog_due():
+            msg = link.recv(0.0)                       # a last look (a stall since the timeout)
+            if msg is None:
+                core.check_watchdog()                  # nothing pending: silent for real
+        if msg is not None and core.handle(msg):
             timing.command_recv[k] = time.monotonic()
         return msg
 

@@ -160,6 +160,10 @@ class RigCoreBase:
         if self.clock is None and self.missed >= self.watchdog_periods and not self.watchdog_tripped:
             self.trip_watchdog(None)
 
+    def watchdog_due(self) -> bool:
+        return (self.clock is not None and not self.watchdog_tripped and self.last_command_t is not None
+                and self.clock() - self.last_command_t > self.watchdog_s)
+
     def check_watchdog(self) -> None:
         """Real time: trip when the last valid command set is older than watchdog_s. The
         bus node calls this while it waits, each time a receive (<= 1 ms) found nothing
