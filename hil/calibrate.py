@@ -91,7 +91,8 @@ def extract_samples(frames, exp) -> dict:
 
     Frames are ordered by time stamp (stable: equal stamps keep the log's order; frames
     logged out of order are counted). A period's set is the frames of every sensor message
-    of the layout carrying the same alive counter within half a counter cycle (8 periods);
+    of the layout carrying the same alive counter within 8 of the log's slow (99th-percentile)
+    periods, at most 15 median ones (a stall of the logging node spreads a set's stamps);
     a set that never completes is rejected as `missing_partner` (its frames are counted),
     frames whose E2E CRC or length is wrong as `decode_error`. Unknown ids and frames of
     other messages (commands, status) are counted and skipped. Periods missing between two
@@ -126,7 +127,9 @@ def extract_samples(frames, exp) -> dict:
     # a long stall of a lock-step run is not a lost counter cycle: only a pause longer than
     # 16 of the log's slow (99th-percentile) periods can hide one
     slow = max(float(np.percentile(d_first, 99)) if len(t_first) > 2 else T, spacing)
-    window = 8 * max(T, spacing)
+    # a set's frames may be spread by a stall of the logging node: 8 slow periods, but
+    # never 16 (the counter would repeat inside the window)
+    window = max(8 * max(T, spacing), min(8 * slow, 15 * max(T, spacing)))
     counts["log_period_s"] = spacing
     open_sets: dict[int, tuple[dict, list]] = {}     # counter -> ({name: values}, stamps)
     complete: list[tuple[float, int, dict]] = []     # (time, counter, {name: values})
