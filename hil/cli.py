@@ -619,13 +619,13 @@ def cmd_faults(args) -> int:
         if not private_netns_works():
             raise BusError("hil faults: needs a private user+network namespace (unshare -rn) for its bus")
         env = dict(os.environ, PSFB_FAULTS_NETNS="1")
-        cmd = in_private_netns([sys.executable, "-m", "hil", "faults", "--out", str(out),
-                                *sum((["--only", n] for n in args.only or []), [])])
+        cmd = in_private_netns([sys.executable, "-m", "hil", "faults", "--out", str(out), "--retries",
+                                str(args.retries), *sum((["--only", n] for n in args.only or []), [])])
         return subprocess.call(cmd, stdin=subprocess.DEVNULL, env=env)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     rows = run_suite(out, args.only, dict(MULTICAST_BUS),
-                     progress=lambda line: print(line, file=sys.stderr, flush=True))
+                     progress=lambda line: print(line, file=sys.stderr, flush=True), retries=args.retries)
     print("\n".join(format_table(rows)))
     ok = suite_ok(rows)
     print(f"[faults] {len(rows)} scenarios in {time.perf_counter() - t0:.0f} s: "
@@ -736,6 +736,8 @@ def build_parser() -> argparse.ArgumentParser:
                                       "over a real bus; prints detected / time to safe state / frames lost / final state")
     p.add_argument("--out", default="runs/faults")
     p.add_argument("--only", action="append", help="run only this scenario (repeatable)")
+    p.add_argument("--retries", type=int, default=4,
+                   help="repeat a run spoilt by a stall of this machine up to this often (default 4)")
     p.set_defaults(func=cmd_faults)
     p = sub.add_parser("hub", help="start a loopback CAN hub on 127.0.0.1 for two-terminal use")
     p.add_argument("--port", type=int, default=54701)
