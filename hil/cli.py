@@ -224,6 +224,12 @@ def cmd_control(args) -> int:
     log_path = Path(args.log) if args.log else (out / "frames.log" if out else None)
     log = FrameLog(log_path)
     dry = args.dry_run
+    if dry:
+        # nothing is commanded and the amplifiers stay off (the tendons may well go slack):
+        # the supervisor has nothing to protect and latches nothing (frames are still classified)
+        import dataclasses
+        core.sup.s = dataclasses.replace(core.sup.s, enabled=False)
+        core.sup.timeouts_active = False
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     would_path = (out / "would_command.log") if (dry and out is not None) else None
@@ -253,7 +259,7 @@ def cmd_control(args) -> int:
     finally:
         try:
             # leave the amplifiers disabled and say so: a rig ends its run on SAFE_STOP
-            for off in (core.enable_frame(False), core.status_frame("SAFE_STOP")):
+            for off in (core.enable_frame(False), core.status_frame("DRYRUN" if dry else "SAFE_STOP")):
                 bus.send(off)
                 off.timestamp, off.is_rx = time.time(), False
                 log(off)

@@ -267,7 +267,9 @@ def premature(sc: Scenario, rig: dict, ctl: dict, t0) -> str | None:
             else None
     # a controller fault is stamped with the receive time of the period's last frame, which
     # precedes an injection stamped inside that period's law step: one period of tolerance
-    if sup.get("fault_t_monotonic") and sup["fault_t_monotonic"] < t0 - T:
+    # there; a kill or a rig-side injection is stamped exactly, so nothing may come before it
+    tol = T if sc.ctrl_inject else 1e-4
+    if sup.get("fault_t_monotonic") and sup["fault_t_monotonic"] < t0 - tol:
         return f"controller {sup.get('fault')} before the fault ({sup.get('reason')})"
     trips = [x for x in rig.get("watchdog_trip_times_monotonic") or [] if x is not None]
     if trips and min(trips) < t0 - 1e-4:
@@ -315,7 +317,7 @@ def evaluate(sc: Scenario, d: Path, t_action, t_action_wall, t_end, ctrl_rc, rig
         row["premature"] = f"controller {sup.get('fault')} instead of {'/'.join(sc.expect)} ({sup.get('reason')})"
     row.update({"detected": bool(detected) and not row["premature"], "detected_by": what,
                 "time_to_safe_s": latency,
-                "within_bound": latency is not None and latency <= sc.bound_s,
+                "within_bound": latency is not None and -T <= latency <= sc.bound_s,
                 "frames_lost": lost, "frames_checked": checked,
                 "controller_ended": ctl.get("ended", "killed (no summary)" if ctrl_rc == -9 else "no summary"),
                 "rig_ended": rig.get("ended", "killed (no rig.json)" if rig_rc == -9 else "no rig.json"),
