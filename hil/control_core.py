@@ -61,6 +61,14 @@ class ControllerCoreBase:
     def rig_done(self) -> bool:
         return self.rig_state == 3
 
+    @property
+    def amps_on(self) -> bool:
+        """The rig's last RIG_Status says every amplifier of this rig is enabled (True
+        before any status: offline runs have none)."""
+        if not self.rig_flags:
+            return True
+        return all(self.rig_flags.get(f"Enabled_{i + 1}") for i in range(self.codec.layout.m))
+
     def handle(self, msg, now: float | None = None) -> list:
         """Take one received frame; return the frames to send (commands) if a set completed."""
         if now is None:
@@ -181,7 +189,7 @@ class TendonControllerCore(ControllerCoreBase):
     def _period(self, counter: int, got: tuple, now: float):
         _, q, theta, tension, sat = got
         t = self.k * self.T
-        self.sup.measurement(self.k, now, tension=tension, position=q)
+        self.sup.measurement(self.k, now, tension=tension, position=q, amps_on=self.amps_on)
         if self.sup.faulted:
             return None
         meas = TendonMeasurement(t=t, q=q, theta=theta, tension=tension, saturated=sat)

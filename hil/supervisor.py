@@ -170,14 +170,17 @@ class Supervisor:
             nxt = min(nxt, left)
         return nxt
 
-    def measurement(self, k: int, now: float, tension=None, position=None, position_name="link") -> None:
+    def measurement(self, k: int, now: float, tension=None, position=None, position_name="link",
+                    amps_on: bool = True) -> None:
+        """Limits of one sensor set. Slack counts only while the rig reports its amplifiers
+        on (`amps_on`): with them off (a dry run, a disable) nobody pulls and slack is expected."""
         lim = self.limits
         if tension is not None:
             for i, f in enumerate(tension):
                 if f > lim.tension_max_n:
                     self.trip("tension_high", f"tendon {i + 1}: {f:.2f} N > {lim.tension_max_n:g} N", now, k)
                     return
-                if f < lim.tension_slack_n:
+                if f < lim.tension_slack_n and amps_on:
                     since = self._slack_since.setdefault(i, k)
                     if (k - since + 1) * self.T >= lim.slack_s:
                         self.trip("tension_slack", f"tendon {i + 1}: {f:.3f} N < {lim.tension_slack_n:g} N "
