@@ -21,10 +21,13 @@ from models.validate import (ConfigError, as_float, as_matrix, as_vector, no_ext
 REGISTRY: dict[str, type["Controller"]] = {}
 
 
-def register(name: str):
+def register(name: str, registry: dict | None = None):
+    """Class decorator: the law under its YAML name in `registry` (default: the tendon laws')."""
+    reg = REGISTRY if registry is None else registry
+
     def deco(cls):
         cls.registry_name = name
-        REGISTRY[name] = cls
+        reg[name] = cls
         return cls
     return deco
 

@@ -48,6 +48,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from controllers.base import register
 from models.maglev import G, GapTrajectory, backemf_factor, flux_constant, inductance
 from models.validate import ConfigError, as_float, no_extra_keys, require
 
@@ -55,11 +56,7 @@ MAGLEV_REGISTRY: dict[str, type] = {}
 
 
 def register_maglev(name: str):
-    def deco(cls):
-        cls.registry_name = name
-        MAGLEV_REGISTRY[name] = cls
-        return cls
-    return deco
+    return register(name, MAGLEV_REGISTRY)
 
 
 @dataclass

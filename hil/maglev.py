@@ -131,6 +131,16 @@ def summary_line(s: dict) -> str:
             f"{sat.get('ud_clipped_low', 0) + sat.get('ud_clipped_high', 0)}, voltage clamps {s['clamp_counts'][0]}")
 
 
+def _save(plt, fig, path: Path) -> Path:
+    """Grid on every axis, tight layout, PNG at 110 dpi, figure closed."""
+    for a in fig.axes:
+        a.grid(True, lw=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_maglev(out: Path, res: dict, title: str, truth: dict | None = None,
                 model: MaglevModel | None = None) -> list[Path]:
     """gap.png (z_d, z, e and u_d: Figs. 6.2/6.4), coil.png (v, i_c: Figs. 6.3/6.5) and, with
@@ -152,12 +162,7 @@ def plot_maglev(out: Path, res: dict, title: str, truth: dict | None = None,
     ax[2].set_xlabel("t [s]")
     ax[0].set_title(f"{title}: gap, error, auxiliary input u_d", fontsize=10)
     ax[0].legend(fontsize=8)
-    for a in ax:
-        a.grid(True, lw=0.3)
-    fig.tight_layout()
-    paths.append(out / "gap.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(plt, fig, out / "gap.png"))
 
     fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     ax[0].plot(t, res["v"], lw=0.8)
@@ -166,12 +171,7 @@ def plot_maglev(out: Path, res: dict, title: str, truth: dict | None = None,
     ax[1].set_ylabel("coil current i_c [A]")
     ax[1].set_xlabel("t [s]")
     ax[0].set_title(f"{title}: coil voltage and current", fontsize=10)
-    for a in ax:
-        a.grid(True, lw=0.3)
-    fig.tight_layout()
-    paths.append(out / "coil.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(plt, fig, out / "coil.png"))
 
     if truth is not None and len(truth.get("t", [])):
         fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
@@ -185,12 +185,8 @@ def plot_maglev(out: Path, res: dict, title: str, truth: dict | None = None,
         ax[1].set_xlabel("t [s]")
         ax[0].set_title(f"{title}: time-varying L, B and the constant estimates", fontsize=10)
         for a in ax:
-            a.grid(True, lw=0.3)
             a.legend(fontsize=8)
-        fig.tight_layout()
-        paths.append(out / "parameters.png")
-        fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
+        paths.append(_save(plt, fig, out / "parameters.png"))
     return paths
 
 
