@@ -78,6 +78,9 @@ def test_realtime_two_processes_track(tmp_path):
     # the open-loop replay law lets the links drift (1.5 rad after 1.4 s): no link-range
     # supervision here, this test is about pacing
     cfg["controller_overrides"] = {"limits": {"link_range_rad": [[-100.0, 100.0], [-100.0, 100.0]]}}
+    # and, like the watchdog above, a sensor timeout of 25 periods: this machine's stalls
+    # tripped the default 3 periods (30 ms) in CI
+    cfg["run"]["supervision"] = {"timeout_cycles": 25}
     path = tmp_path / "rt.yaml"
     path.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "rt"

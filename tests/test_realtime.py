@@ -123,7 +123,8 @@ def test_realtime_run_records_its_timing(tmp_path):
     path = tmp_path / "rt.yaml"
     # the open-loop replay law lets the links drift past the +-3 rad supervision limit: this
     # test is about the timing record, so no link-range supervision here
-    path.write_text(yaml.safe_dump({"base": str(CONFIG), "run": {"period_s": 0.01, "watchdog_s": 0.25},
+    path.write_text(yaml.safe_dump({"base": str(CONFIG), "run": {"period_s": 0.01, "watchdog_s": 0.25,
+                                                                     "supervision": {"timeout_cycles": 25}},
                                     "controller_overrides": {"limits": {"link_range_rad": [[-100, 100], [-100, 100]]}}}))
     out = tmp_path / "rt"
     r = _hil("run", "--config", str(path), "--controller", "replay", "--duration", "3.0", "--pacing",
