@@ -115,3 +115,54 @@ def sleep_until(deadline: float, poll) -> None:
         time.sleep(remaining)
     while poll(0.0) is not None:
         pass
+
+
+class StallMeter:
+    """How long this node was provably not running: its own stalls (issue 6).
+
+    A node's loop calls `waiting(timeout)` before each blocking wait and `tick(now)` after
+    it and at the top of each turn. An interval between two ticks that lasted longer than
+    the waits asked for in it plus `tolerance_s` is a stall of this node (it was
+    descheduled: a vCPU taken by the hypervisor, a page fault, a disk write; measured here
+    up to 35 ms): the excess is added to `total`.
+
+    Silence timeouts (the controller's sensor timeout, the rig's command watchdog) count
+    only the time this node was running: `age(now, t, mark)` = (now - t) minus the stalls
+    since `mark` (= `total` when t was stamped). A peer that is silent while this node runs
+    on time is caught exactly as before; a pause of the whole machine, which silences both
+    nodes alike, is not taken for a dead peer (the peer gets the time it lost, once this
+    node runs again). The price: a node that is itself stalled while its peer really died
+    reacts later by the length of its own stall (it could not have reacted during it
+    anyway). Timed waits here are at most 1 ms, so a stall inside a wait is seen within 1 ms
+    of its true length."""
+
+    def __init__(self, tolerance_s: float = 0.002):
+        self.tol = float(tolerance_s)
+        self.total = 0.0
+        self.count = 0
+        self.longest = 0.0
+        self._prev: float | None = None
+        self._asked = 0.0
+
+    def waiting(self, timeout: float) -> float:
+        self._asked += max(0.0, float(timeout))
+        return timeout
+
+    def tick(self, now: float) -> None:
+        if self._prev is not None:
+            over = now - self._prev - self._asked - self.tol
+            if over > 0:
+                self.total += over
+                self.count += 1
+                self.longest = max(self.longest, over)
+        self._prev, self._asked = now, 0.0
+
+    def mark(self) -> float:
+        return self.total
+
+    def age(self, now: float, t: float, mark: float) -> float:
+        return (now - t) - (self.total - mark)
+
+    def summary(self) -> dict:
+        return {"stalls": self.count, "stalled_s": self.total, "longest_s": self.longest,
+                "tolerance_s": self.tol}

@@ -114,22 +114,41 @@ class LoopbackHub:
         self.proc = None
 
 
-# A private network namespace (user + net, no root needed where unprivileged user
-# namespaces are enabled) in which udp_multicast is confined to its own loopback.
+# A private network namespace in which udp_multicast is confined to its own loopback.
+# As root: a network namespace only (`unshare -n`), so the nodes keep root's capabilities
+# over the host's scheduler and memory (SCHED_FIFO, mlockall: what run.realtime asks for;
+# inside a user namespace both are refused and the real-time nodes run at normal priority,
+# where any other process on the machine can delay a period by tens of ms). Otherwise a
+# user + network namespace (`unshare -rn`, no root needed where unprivileged user
+# namespaces are enabled).
 NETNS_SETUP = ("ip link set lo up && ip link set lo multicast on && "
                "ip route add 224.0.0.0/4 dev lo")
 MULTICAST_BUS = {"interface": "udp_multicast", "channel": "239.74.163.2", "port": 43113}
+_netns_flags: str | None = None
 
 
-def private_netns_works() -> bool:
+def _try_netns(flags: str) -> bool:
     try:
-        r = subprocess.run(["unshare", "-rn", "sh", "-c", NETNS_SETUP], stdin=subprocess.DEVNULL,
+        r = subprocess.run(["unshare", flags, "sh", "-c", NETNS_SETUP], stdin=subprocess.DEVNULL,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=10)
     except (OSError, subprocess.TimeoutExpired):
         return False
     return r.returncode == 0
 
 
+def netns_flags() -> str | None:
+    """'-n' (root: network namespace only), '-rn' (user + network) or None (neither works)."""
+    global _netns_flags
+    if _netns_flags is None:
+        cands = (["-n"] if os.geteuid() == 0 else []) + ["-rn"]
+        _netns_flags = next((f for f in cands if _try_netns(f)), "")
+    return _netns_flags or None
+
+
+def private_netns_works() -> bool:
+    return netns_flags() is not None
+
+
 def in_private_netns(cmd: list[str]) -> list[str]:
-    """`cmd` run inside a fresh user+network namespace whose lo carries multicast."""
-    return ["unshare", "-rn", "sh", "-c", NETNS_SETUP + ' && exec "$@"', "sh", *cmd]
+    """`cmd` run inside a fresh network namespace (see netns_flags) whose lo carries multicast."""
+    return ["unshare", netns_flags() or "-rn", "sh", "-c", NETNS_SETUP + ' && exec "$@"', "sh", *cmd]

@@ -623,7 +623,7 @@ def cmd_faults(args) -> int:
     out = Path(args.out)
     if not in_netns_now():
         if not private_netns_works():
-            raise BusError("hil faults: needs a private user+network namespace (unshare -rn) for its bus")
+            raise BusError("hil faults: needs a private network namespace (unshare -n as root, else unshare -rn) for its bus")
         env = dict(os.environ, PSFB_FAULTS_NETNS="1")
         cmd = in_private_netns([sys.executable, "-m", "hil", "faults", "--out", str(out), "--retries",
                                 str(args.retries), *sum((["--only", n] for n in args.only or []), [])])

@@ -122,6 +122,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
             if stop():
                 return "stopped"
             now = time.monotonic()
+            sup.stall.tick(now)
             if sup.faulted and not fault_announced:
                 # the reaction of every fault (docs/safety.md): amplifiers disabled at once,
                 # zero commands for the periods still answered, the fault code on CTRL_Status
@@ -151,11 +152,14 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
                 timeout = min(timeout, sup.check_timeouts(now, core.k, trip=False))
                 if sup.faulted:
                     timeout = min(timeout, 0.005)
+                elif sup.timeouts_active:
+                    timeout = min(timeout, 0.001)     # <= 1 ms: a stall of this node is seen
                 timeout = max(timeout, 0.0)
             try:
-                msg = bus.recv(timeout=timeout)
+                msg = bus.recv(timeout=sup.stall.waiting(timeout))
             except can.CanError as exc:
                 raise ControlNodeError(f"bus receive failed: {exc}") from None
+            sup.stall.tick(time.monotonic())
             if msg is None and started and sup.check_timeouts(time.monotonic(), core.k, trip=False) <= 0:
                 # about to trip: one last non-blocking look, since this process may have been
                 # descheduled between the receive's timeout and now while frames came in

@@ -175,9 +175,32 @@ def _spawn(args, log_path: Path):
                             stderr=subprocess.STDOUT), f
 
 
+def quiesce_disks() -> float:
+    """sync(2) before a scenario: the seconds it took. Writeback of the files earlier runs
+    (or earlier tests) left dirty stalls this VM's processes, SCHED_FIFO or not, for 10-35 ms
+    at a time (measured: a `dd ... conv=fsync` beside the suite gave rig send gaps of 14-35 ms,
+    whether the frame logs were on ext4 or tmpfs), which the 12.5 ms sensor timeout and the
+    15 ms command watchdog see as a dead node. Written before the run, not during it."""
+    t = time.monotonic()
+    os.sync()
+    return time.monotonic() - t
+
+
+def longest_send_gap(rig_log: Path, before_wall: float | None = None) -> float | None:
+    """The rig's longest silence (s) between consecutive sensor sets it sent (its first
+    sensor message's frames), up to `before_wall`: how long the machine stalled the rig."""
+    sent = _frames(rig_log, True)
+    if not sent:
+        return None
+    first_id = min(i for _, i, _ in sent)
+    ts = [t for t, i, _ in sent if i == first_id and (before_wall is None or t <= before_wall)]
+    return max((b - a for a, b in zip(ts, ts[1:])), default=None)
+
+
 def run_scenario(sc: Scenario, out: Path, bus_cfg: dict, config: str = CONFIG) -> dict:
     d = out / sc.name
     d.mkdir(parents=True, exist_ok=True)
+    sync_s = quiesce_disks()
     common = ["--config", config, "--bus-json", json.dumps(bus_cfg)]
     rig_args = ["rig", *common, "--out", str(d), "--log", str(d / "rig_frames.log")]
     for spec in sc.rig_inject:
@@ -223,7 +246,9 @@ def run_scenario(sc: Scenario, out: Path, bus_cfg: dict, config: str = CONFIG) -
         if sc.action == "bus-down":                      # lo back, with its multicast route
             from hil.bus import NETNS_SETUP
             subprocess.run(["sh", "-c", NETNS_SETUP], check=False)
-    return evaluate(sc, d, t_action, t_action_wall, t_end, ctrl.returncode, rig.returncode)
+    row = evaluate(sc, d, t_action, t_action_wall, t_end, ctrl.returncode, rig.returncode)
+    row["sync_before_s"] = sync_s
+    return row
 
 
 def _link_cross_t(d: Path, limit: float = 3.0):
@@ -315,6 +340,12 @@ def evaluate(sc: Scenario, d: Path, t_action, t_action_wall, t_end, ctrl_rc, rig
         # a timing fault the scenario does not cause (a stall of this machine while the injected
         # condition was building up, e.g. within the 50 ms of a slack): repeated like a premature one
         row["premature"] = f"controller {sup.get('fault')} instead of {'/'.join(sc.expect)} ({sup.get('reason')})"
+    t_start = injection_start(sc, rig, ctl, t_action)
+    wall_of = (lambda t: None if t is None else time.time() - (time.monotonic() - t))
+    gap = longest_send_gap(d / "rig_frames.log", wall_of(t_start if t_start is not None else t_end))
+    row["rig_longest_send_gap_s"] = gap
+    if row["premature"] and gap is not None:
+        row["premature"] += f" [the rig's longest gap between sensor sets before it: {gap * 1e3:.1f} ms, period {T * 1e3:g} ms]"
     row.update({"detected": bool(detected) and not row["premature"], "detected_by": what,
                 "time_to_safe_s": latency,
                 "within_bound": latency is not None and -T <= latency <= sc.bound_s,
@@ -357,11 +388,12 @@ def run_suite(out: Path, names: list[str] | None, bus_cfg: dict, progress=print,
     rows = []
     for sc in todo:
         progress(f"[faults] {sc.name}: {sc.fault}")
-        over = []
+        over, discarded = [], []
         for attempt in range(1, retries + 2):
             row = run_scenario(sc, out, bus_cfg)
             row["attempts"] = attempt
             row["over_bound_attempts"] = over
+            row["discarded_attempts"] = discarded
             if not row["premature"] and not (row["detected"] and not row["within_bound"]):
                 break
             if not row["premature"]:
@@ -369,6 +401,7 @@ def run_suite(out: Path, names: list[str] | None, bus_cfg: dict, progress=print,
                 over.append(row["time_to_safe_s"])
                 row["premature"] = f"over its bound ({row['time_to_safe_s'] * 1e3:.1f} ms > {sc.bound_text})"
             progress(f"[faults] {sc.name}: {row['premature']}; again ({attempt} of {retries + 1})")
+            discarded.append(row["premature"])
             kept = out / f"{sc.name}-attempt{attempt}"           # kept for a look, not reused
             if kept.exists():
                 shutil.rmtree(kept)

@@ -18,6 +18,7 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
+from drivers.realtime import StallMeter
 from models.validate import ConfigError, as_float, no_extra_keys
 
 STATES = ("INIT", "ARMED", "RUNNING", "FAULT", "SAFE_STOP")
@@ -102,6 +103,8 @@ class Supervisor:
         self.fault_k: int | None = None
         self.safe_stop_t: float | None = None
         self.last_ok: dict[str, float] = {}
+        self._ok_mark: dict[str, float] = {}
+        self.stall = StallMeter()       # timeouts count only time this node ran (drivers/realtime.py)
         self._errors: deque = deque()
         self._slack_since: dict[int, int] = {}
         self.window_periods = max(1, int(round(settings.e2e_window_s / self.T)))
@@ -130,6 +133,7 @@ class Supervisor:
         """Every received frame of the rig, classified (drivers/frames.py FrameClassifier)."""
         if cls == "ok" and name in self.timeouts:
             self.last_ok[name] = now
+            self._ok_mark[name] = self.stall.mark()
         bad = (cls != "ok") + max(0, lost)
         for _ in range(bad):
             self._errors.append(k)
@@ -154,7 +158,9 @@ class Supervisor:
     def check_timeouts(self, now: float, k: int | None, trip: bool = True) -> float:
         """Trip on a stale sensor message (if `trip`); returns the seconds until the next
         deadline. The node trips only after a receive found nothing pending: a node that was
-        itself descheduled must first read the frames waiting in its socket."""
+        itself descheduled must first read the frames waiting in its socket; and the silence
+        is counted without this node's own stalls (StallMeter.age: a pause of the whole
+        machine silences the rig too, and is not a dead rig)."""
         if not self.timeouts_active or not self.last_ok or self.faulted:
             return math.inf
         nxt = math.inf
@@ -162,10 +168,13 @@ class Supervisor:
             last = self.last_ok.get(name)
             if last is None:
                 continue
-            left = last + tmo - now
+            age = self.stall.age(now, last, self._ok_mark.get(name, 0.0))
+            left = tmo - age
             if left < 0 and trip:
-                self.trip("sensor_timeout", f"no valid {name} for {(now - last) * 1e3:.1f} ms "
-                          f"(timeout {tmo * 1e3:.1f} ms = {self.s.timeout_cycles:g} cycles)", now, k)
+                own = (now - last) - age
+                self.trip("sensor_timeout", f"no valid {name} for {age * 1e3:.1f} ms "
+                          + (f"(+ {own * 1e3:.1f} ms this node was stalled) " if own >= 5e-5 else "")
+                          + f"(timeout {tmo * 1e3:.1f} ms = {self.s.timeout_cycles:g} cycles)", now, k)
                 return math.inf
             nxt = min(nxt, left)
         return nxt
@@ -219,10 +228,11 @@ class Supervisor:
         self._errors.clear()
         self._slack_since.clear()
         self.last_ok.clear()
+        self._ok_mark.clear()
 
     def summary(self) -> dict:
         return {"state": self.state, "fault": self.fault, "fault_code": FAULT_CODES[self.fault],
                 "reason": self.reason, "fault_t_monotonic": self.fault_t, "fault_period": self.fault_k,
                 "safe_stop_t_monotonic": self.safe_stop_t,
                 "timeouts_ms": {k: v * 1e3 for k, v in self.timeouts.items()},
-                "timeouts_active": self.timeouts_active}
+                "timeouts_active": self.timeouts_active, "own_stalls": self.stall.summary()}

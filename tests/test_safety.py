@@ -147,6 +147,58 @@ def test_stale_message_and_e2e_window():
     assert s2.fault == "e2e_errors"
 
 
+def test_own_stall_is_not_taken_for_a_silent_rig():
+    """drivers/realtime.py StallMeter: an interval of this node longer than the waits it
+    asked for (+ tolerance) is its own stall, left out of the sensor timeout; a rig that
+    stays silent while this node runs on time still trips at the timeout."""
+    s = _sup(timeout_cycles=2.5)                           # 25 ms
+    t = 1.000
+    s.stall.tick(t)
+    for name in ("A", "B"):
+        s.frame(name, "ok", 0, t, 0)
+
+    def wait(dt_asked, dt_real):
+        nonlocal t
+        s.stall.waiting(dt_asked)
+        t += dt_real
+        s.stall.tick(t)
+
+    for _ in range(20):
+        wait(0.001, 0.001)                                 # 1 ms receives, on time
+    assert s.stall.count == 0
+    wait(0.001, 0.031)                                     # the whole machine paused 30 ms
+    assert s.stall.count == 1 and s.stall.total == pytest.approx(0.031 - 0.001 - s.stall.tol)
+    s.check_timeouts(t, 3)
+    assert not s.faulted                                   # 51 ms since the frames, 28 ms stalled
+    assert s.check_timeouts(t, 3, trip=False) == pytest.approx(0.025 - (0.051 - 0.028))
+    s.frame("A", "ok", 0, t, 3)                            # the rig's A comes again after the pause ...
+    for _ in range(3):
+        wait(0.001, 0.001)
+    s.check_timeouts(t, 4)                                 # ... B does not: 26 ms of running time
+    assert s.fault == "sensor_timeout" and "B for 26.0 ms" in s.reason and "28.0 ms this node was stalled" in s.reason
+    # without a stall the same silence trips at once (test_stale_message_and_e2e_window)
+
+
+def test_rig_watchdog_leaves_out_the_rigs_own_stall():
+    core = load_experiment("maglev-zd1").make_rig_core()
+    t = [10.0]
+    core.clock = lambda: t[0]
+    core.stall.tick(t[0])
+    core.last_command_t, core._last_command_mark = t[0], core.stall.mark()    # a command set arrived
+    core.stall.waiting(0.001)
+    t[0] += 0.040                                          # the rig paused 39 ms inside a 1 ms receive
+    core.stall.tick(t[0])
+    core.check_watchdog()
+    assert not core.watchdog_tripped                       # 40 ms, 37 of them its own stall
+    for _ in range(20):
+        core.stall.waiting(0.001)
+        t[0] += 0.001
+        core.stall.tick(t[0])
+    core.check_watchdog()                                  # 3 + 20 ms running with no command
+    assert core.watchdog_tripped and core.watchdog_trip_t == t[0]
+    assert core.summary()["own_stalls"]["stalls"] == 1
+
+
 def test_slack_needs_its_duration_and_high_tension_trips_at_once():
     s = Supervisor(SupervisionSettings(), Limits(slack_s=0.03), 0.01, {}, timeouts_active=False)
     for k in range(2):
@@ -206,7 +258,14 @@ def test_frame_log_after_sigkill_holds_all_but_the_last_flush_interval(tmp_path)
             time.sleep(0.001)
     """)
     p = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT)
-    time.sleep(1.5)
+    # killed once it has written ~1 s of frames (its start-up, imports included, can take
+    # seconds on a loaded machine: not a fixed sleep)
+    limit = time.monotonic() + 60
+    while time.monotonic() < limit and p.poll() is None:
+        if stamps.exists() and stamps.read_text().count("\n") >= 600:
+            break
+        time.sleep(0.05)
+    assert p.poll() is None, "the writer ended by itself"
     t_kill = time.time()
     p.send_signal(signal.SIGKILL)
     p.wait()
@@ -269,6 +328,7 @@ def test_fault_suite_every_fault_detected_within_its_bound(tmp_path):
     r = subprocess.run([sys.executable, "-m", "hil", "faults", "--out", str(out), "--retries", "9"], cwd=ROOT,
                        capture_output=True, text=True, timeout=1500, env=dict(os.environ))
     print(r.stdout)
+    print(r.stderr)          # every discarded attempt and why (with the rig's longest stall)
     rows = json.loads((out / "faults.json").read_text())
     assert len(rows) == 15
     for row in rows:

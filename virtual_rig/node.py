@@ -120,8 +120,12 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
     tuned = rt is not None and rt.mode == "tuned" and not lockstep
     k = 0
 
+    stall = core.stall
+
     def poll(timeout):
-        msg = link.recv(min(timeout, 0.001))          # <= 1 ms: the watchdog is checked in the wait
+        # <= 1 ms: the watchdog is checked in the wait, and a stall of this rig is seen
+        msg = link.recv(stall.waiting(min(timeout, 0.001)))
+        stall.tick(time.monotonic())
         if msg is None and core.watchdog_due():
             msg = link.recv(0.0)                       # a last look (a stall since the timeout)
             if msg is None:
@@ -145,6 +149,7 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
             core.trip_watchdog(time.monotonic())
             break
         now = time.monotonic()
+        stall.tick(now)                          # the period's own work since the last wait
         if not lockstep and now > t0 + (k + 1) * T:
             # a whole period late (the rig's own work overran): start again from now rather
             # than firing a burst of periods to catch up; counted
@@ -160,7 +165,7 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
         if lockstep:
             limit = time.monotonic() + lockstep_timeout_s
             while core.controller_state != CTRL_SAFE_STOP:
-                msg = link.recv(limit - time.monotonic())
+                msg = link.recv(stall.waiting(limit - time.monotonic()))
                 if msg is None:
                     raise RigNodeError(f"lock-step: no command for period {k} within "
                                        f"{lockstep_timeout_s:g} s (controller gone?)")
@@ -175,6 +180,7 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
             if tuned:
                 wait_until(t0 + (k + 1) * T, poll, rt.spin_s)
             else:
+                stall.waiting(t0 + (k + 1) * T - time.monotonic())
                 sleep_until(t0 + (k + 1) * T, poll)
             core.close_period()
         if progress is not None and k % 1000 == 0:

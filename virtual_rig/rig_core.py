@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from drivers.canio import new_transport_counts, transport_summary
+from drivers.realtime import StallMeter
 from drivers.frames import FrameClassifier
 from virtual_rig.injection import RigInjector
 
@@ -52,6 +53,8 @@ class RigCoreBase:
         # consecutive periods without the period's command
         self.clock = None
         self.last_command_t: float | None = None
+        self.stall = StallMeter()                 # the watchdog counts only time this rig ran
+        self._last_command_mark = 0.0
         self.watchdog_trip_t: float | None = None
         self.watchdog_trip_times: list = []
         self.watchdog_s = float(watchdog_s)
@@ -108,6 +111,7 @@ class RigCoreBase:
         parts, self._cmd_parts, self._cmd_counter = self._cmd_parts, {}, None
         if self.clock is not None:
             self.last_command_t = self.clock()
+            self._last_command_mark = self.stall.mark()
         if dec.counter != (self.k & 0xF):
             self.counts["stale_command"] += 1
             return False
@@ -162,7 +166,12 @@ class RigCoreBase:
 
     def watchdog_due(self) -> bool:
         return (self.clock is not None and not self.watchdog_tripped and self.last_command_t is not None
-                and self.clock() - self.last_command_t > self.watchdog_s)
+                and self._command_age(self.clock()) > self.watchdog_s)
+
+    def _command_age(self, now: float) -> float:
+        """Seconds since the last valid command set, this rig's own stalls left out
+        (drivers/realtime.py StallMeter)."""
+        return self.stall.age(now, self.last_command_t, self._last_command_mark)
 
     def check_watchdog(self) -> None:
         """Real time: trip when the last valid command set is older than watchdog_s. The
@@ -172,7 +181,7 @@ class RigCoreBase:
         if self.clock is None or self.watchdog_tripped or self.last_command_t is None:
             return
         now = self.clock()
-        if now - self.last_command_t > self.watchdog_s:
+        if self._command_age(now) > self.watchdog_s:
             self.trip_watchdog(now)
 
     def trip_watchdog(self, now: float | None = None) -> None:
@@ -204,4 +213,5 @@ class RigCoreBase:
                              else "consecutive periods without a command >= ")
                 + (f"{self.watchdog_s * 1e3:g} ms" if self.clock is not None else f"{self.watchdog_periods}"),
                 "amp_clamp_counts": self.clamp_counts.tolist(),
+                "own_stalls": self.stall.summary(),
                 "transport": transport_summary(self.transport)}
