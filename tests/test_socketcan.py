@@ -21,6 +21,7 @@ from collections import Counter
 from pathlib import Path
 
 import cantools
+import yaml
 import numpy as np
 import pytest
 
@@ -79,7 +80,12 @@ class Nodes:
                  config: Path = CONFIG):
         out.mkdir(parents=True, exist_ok=True)
         self.out = out
-        common = ["--config", str(config), "--controller", law, "--duration", str(duration),
+        # each node waits for its peer up to startup_timeout_s (30 s by default): in the
+        # emulated guest one Python start-up can take that long by itself (CI saw the
+        # controller give up on a rig still importing), so these runs allow 300 s
+        derived = out / "guest-config.yaml"
+        derived.write_text(yaml.safe_dump({"base": str(config), "run": {"startup_timeout_s": 300.0}}))
+        common = ["--config", str(derived), "--controller", law, "--duration", str(duration),
                   *BUS, "--no-plot"]
         self.err_paths = {"control": out / "control.stderr", "rig": out / "rig.stderr"}
         self.procs = {}
