@@ -13,7 +13,7 @@ trajectory:
     - {amplitude_rad: 0.02, omega_rad_s: 1.0, ramp_a: 1.0, ramp_power: 3}
     - {amplitude_rad: 0.02, omega_rad_s: 1.5, ramp_a: 1.0, ramp_power: 3}
 run:
-  duration_s: 6.0
+  duration_s: 3.0                   # the faults come 0.5 s in (hil/faults.py)
   period_s: 0.005
   pacing: realtime
   watchdog_s: 0.015                 # + <= 1 ms of check + wake-up: < 20 ms after the last command

@@ -84,7 +84,7 @@ class Scenario:
     ctrl_inject: list = field(default_factory=list)
     action: str | None = None          # kill-controller, term-controller, kill-rig, term-rig, bus-down
     expect: tuple = ()                 # controller faults that are this fault's detection (supervisor)
-    at_s: float = 2.0
+    at_s: float = 0.5
 
 
 T = 0.005       # configs/faults-tendon.yaml
@@ -95,7 +95,10 @@ DATA_FAULT = ("e2e_errors", "sensor_timeout", "rig_watchdog")
 
 
 def scenarios() -> list[Scenario]:
-    at = 2.0
+    # 0.5 s into the run (100 periods): long enough for the loop to be in its stride, and
+    # short, since a stall of this machine before the injection costs the whole attempt
+    # (CI: pauses of 20-60 ms about once a second in its bad phases)
+    at = 0.5
     return [
         Scenario("kill-controller", "controller process SIGKILL", 0.020, "20 ms", action="kill-controller"),
         Scenario("term-controller", "controller process SIGTERM (clean stop)", 0.020, "20 ms",
