@@ -221,7 +221,9 @@ def run_scenario(sc: Scenario, out: Path, bus_cfg: dict, config: str = CONFIG) -
             while time.monotonic() - started < 30:
                 if rig.poll() is not None or ctrl.poll() is not None:
                     break
-                if (d / "rig_frames.log").exists() and (d / "rig_frames.log").stat().st_size > 0:
+                # both logs flushed once: the rig is sending and the controller is answering
+                # (the rig's log alone can fill while it waits for a controller still starting)
+                if all((d / f).exists() and (d / f).stat().st_size > 0 for f in ("rig_frames.log", "frames.log")):
                     break
                 time.sleep(0.05)
             time.sleep(sc.at_s)
