@@ -18,15 +18,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from hil.faults import _frames   # noqa: E402  (the suite's own candump reader)
-
-
-def set_times(log: Path) -> np.ndarray:
-    sent = _frames(log, True)
-    if not sent:
-        return np.array([])
-    first = min(i for _, i, _ in sent)
-    return np.array([t for t, i, _ in sent if i == first])
+from hil.faults import sensor_set_times   # noqa: E402  (what the suite itself reads)
 
 
 def main() -> int:
@@ -40,7 +32,7 @@ def main() -> int:
         return 2
     total_s, over, over_timeout = 0.0, 0, 0
     for d in sorted(p for p in root.iterdir() if (p / "rig_frames.log").exists()):
-        t = set_times(d / "rig_frames.log")
+        t = np.array(sensor_set_times(d / "rig_frames.log"))
         if len(t) < 10:
             continue
         g = np.diff(t)

@@ -189,14 +189,19 @@ def quiesce_disks() -> float:
     return time.monotonic() - t
 
 
-def longest_send_gap(rig_log: Path, before_wall: float | None = None) -> float | None:
-    """The rig's longest silence (s) between consecutive sensor sets it sent (its first
-    sensor message's frames), up to `before_wall`: how long the machine stalled the rig."""
+def sensor_set_times(rig_log: Path) -> list[float]:
+    """Wall times the rig sent its sensor sets: the frames of its first (lowest-id) message."""
     sent = _frames(rig_log, True)
     if not sent:
-        return None
+        return []
     first_id = min(i for _, i, _ in sent)
-    ts = [t for t, i, _ in sent if i == first_id and (before_wall is None or t <= before_wall)]
+    return [t for t, i, _ in sent if i == first_id]
+
+
+def longest_send_gap(rig_log: Path, before_wall: float | None = None) -> float | None:
+    """The rig's longest silence (s) between consecutive sensor sets it sent, up to
+    `before_wall`: how long the machine stalled the rig."""
+    ts = [t for t in sensor_set_times(rig_log) if before_wall is None or t <= before_wall]
     return max((b - a for a, b in zip(ts, ts[1:])), default=None)
 
 
@@ -314,7 +319,8 @@ def evaluate(sc: Scenario, d: Path, t_action, t_action_wall, t_end, ctrl_rc, rig
     row = {"scenario": sc.name, "fault": sc.fault, "bound_s": sc.bound_s, "bound": sc.bound_text,
            "controller_exit": ctrl_rc, "rig_exit": rig_rc}
     t0 = fault_start(sc, d, rig, ctl, t_action)
-    row["premature"] = premature(sc, rig, ctl, injection_start(sc, rig, ctl, t_action))
+    t_start = injection_start(sc, rig, ctl, t_action)
+    row["premature"] = premature(sc, rig, ctl, t_start)
     detected, t_safe, what = False, None, ""
     if sc.action in ("kill-controller", "term-controller"):
         cands = [x for x in (rig.get("watchdog_trip_t_monotonic"), rig.get("amp_disable_t_monotonic"))
@@ -345,7 +351,6 @@ def evaluate(sc: Scenario, d: Path, t_action, t_action_wall, t_end, ctrl_rc, rig
         # a timing fault the scenario does not cause (a stall of this machine while the injected
         # condition was building up, e.g. within the 50 ms of a slack): repeated like a premature one
         row["premature"] = f"controller {sup.get('fault')} instead of {'/'.join(sc.expect)} ({sup.get('reason')})"
-    t_start = injection_start(sc, rig, ctl, t_action)
     wall_of = (lambda t: None if t is None else time.time() - (time.monotonic() - t))
     gap = longest_send_gap(d / "rig_frames.log", wall_of(t_start if t_start is not None else t_end))
     row["rig_longest_send_gap_s"] = gap
