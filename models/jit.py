@@ -1,0 +1,101 @@
+"""The one entry point of the compiled numeric core (issue 16, DESIGN.md "The numeric core").
+
+Every per-period kernel of the project (plant right-hand sides and RK4 periods, each law's
+sampled step and continuous right-hand side, frame pack/unpack with the E2E CRC) is a plain
+Python function decorated with `@kernel`. The decorator is numba's `njit(cache=True)`:
+
+* a kernel is written once, on flat arrays and scalars, without objects or dicts, so that
+  numba compiles it; where the equations must also run on complex128 (complex-step
+  derivatives: `hil analyze`, the identity tests) the kernel is written type-generic
+  (`np.cos`, `np.exp` on scalars, comparisons on `.real`), and numba compiles one
+  specialisation per argument type from the same source;
+* the machine code is cached beside the source (`__pycache__/*.nbi|*.nbc`), so only the
+  first process after a change compiles; `warm_up()` compiles (or loads) every registered
+  kernel up front and says so in one line when it had to compile;
+* `NUMBA_DISABLE_JIT=1` (numba's own switch) turns every kernel into the very same Python
+  function, uncompiled; `py(kernel)` gives that function explicitly (`.py_func`). There is
+  no second implementation of any equation set.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from typing import Callable
+
+import numba
+
+# numba's own "off" switch (NUMBA_DISABLE_JIT=1): decorators then return the function itself
+JIT_ENABLED = not numba.config.DISABLE_JIT
+
+_WARMUPS: list[tuple[str, Callable[[], None]]] = []
+
+
+def kernel(fn=None, **options):
+    """`@kernel` / `@kernel(fastmath=False, ...)`: numba.njit with the on-disk cache.
+
+    fastmath stays off: the compiled kernels must give the interpreted results to rounding
+    (tests compare them), and error_model='numpy' makes a division by zero give inf/nan like
+    numpy instead of raising (the supervisor catches the non-finite output)."""
+    opts = {"cache": True, "error_model": "numpy"}
+    opts.update(options)
+
+    def wrap(f):
+        return numba.njit(**opts)(f)
+    return wrap(fn) if fn is not None else wrap
+
+
+def py(k):
+    """The uncompiled Python function of a kernel (itself when JIT is disabled)."""
+    return getattr(k, "py_func", k)
+
+
+def register_warmup(name: str, fn: Callable[[], None]) -> None:
+    """Register a callable that runs a family of kernels once on representative arguments of
+    every type they are used with (float64, and complex128 where complex steps are taken)."""
+    _WARMUPS.append((name, fn))
+
+
+def _compiled_signatures() -> int:
+    total = 0
+    for mod in list(sys.modules.values()):
+        for obj in list(getattr(mod, "__dict__", {}).values()):
+            if isinstance(obj, numba.core.registry.CPUDispatcher):
+                total += len(obj.signatures)
+    return total
+
+
+def cache_misses() -> int:
+    """Kernel specialisations compiled in this process (not loaded from the cache)."""
+    total = 0
+    for mod in list(sys.modules.values()):
+        for obj in list(getattr(mod, "__dict__", {}).values()):
+            if isinstance(obj, numba.core.registry.CPUDispatcher):
+                total += sum(obj.stats.cache_misses.values())
+    return total
+
+
+def warm_up(stream=sys.stderr, quiet: bool = False) -> dict:
+    """Compile or load every registered kernel family now, not inside the first period.
+
+    Prints one line when anything had to be compiled (a fresh clone, or a changed source):
+    `compiling numeric kernels (first run, cached afterwards): 14.2 s`. Returns
+    {"seconds", "compiled", "families"}."""
+    if not JIT_ENABLED:
+        return {"seconds": 0.0, "compiled": 0, "families": 0}
+    t0 = time.perf_counter()
+    misses0 = cache_misses()
+    announced = False
+    for name, fn in list(_WARMUPS):
+        before = cache_misses()
+        t1 = time.perf_counter()
+        fn()
+        if not quiet and not announced and cache_misses() > before and time.perf_counter() - t1 > 0.5:
+            print("compiling numeric kernels (first run after a change; cached afterwards) ...",
+                  file=stream, flush=True)
+            announced = True
+    compiled = cache_misses() - misses0
+    dt = time.perf_counter() - t0
+    if compiled and not quiet:
+        print(f"compiled {compiled} kernel specialisations in {dt:.1f} s "
+              f"(cached in __pycache__ for the next run)", file=stream, flush=True)
+    return {"seconds": dt, "compiled": compiled, "families": len(_WARMUPS)}
