@@ -7,11 +7,11 @@ the discretisation its `step` uses.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from models.jit import kernel, register_warmup
 from models.signals import TendonCommand, TendonMeasurement
 from models.tendon import LINK_MODELS, LinkModel, positive_null_vector
 from models.trajectory import Trajectory
@@ -120,26 +120,66 @@ class ControllerModel:
         lam, _ = self.bias_terms(f)
         return f + lam * self.null_vector, lam
 
+    def bias_params(self) -> np.ndarray:
+        """[f_b, f_min, smoothing width] as the bias kernels take them."""
+        return np.array([self.bias_tension_n, self.min_tension_n, self.bias_smoothing_n])
+
     def bias_terms(self, f: np.ndarray):
         """lambda(f) of add_bias and the softmax weights s of its smooth maximum over
-        x = [f_b, (f_min - f)/n_b] (d lambda/d x = s). Complex-step safe."""
-        w = self.bias_smoothing_n
-        if isinstance(f, np.ndarray) and f.dtype == np.float64:
-            # real input (every sampled step): the same sums in floats, no numpy overhead
-            x = [self.bias_tension_n] + [(self.min_tension_n - fi) / ni
-                                         for fi, ni in zip(f.tolist(), self.null_vector.tolist())]
-            mx = max(x)
-            z = [math.exp((xi - mx) / w) for xi in x]
-            zs = math.fsum(z)
-            return mx + w * math.log(zs), np.array(z) / zs
-        x = np.concatenate(([self.bias_tension_n], (self.min_tension_n - f) / self.null_vector))
-        z = np.exp((x - x.real.max()) / w)   # shift by a real constant: complex-step safe
-        zs = np.sum(z)
-        return x.real.max() + w * np.log(zs), z / zs
+        x = [f_b, (f_min - f)/n_b] (d lambda/d x = s). Complex-step safe (`bias_terms_into`)."""
+        f = np.asarray(f)
+        dt = np.complex128 if np.iscomplexobj(f) else np.float64
+        f = np.ascontiguousarray(f, dtype=dt)
+        s = np.empty(f.shape[0] + 1, dtype=dt)
+        lam = bias_terms_into(self.bias_params(), self.null_vector, f, s)
+        return lam, s
 
     def bias_gradient(self, f: np.ndarray) -> np.ndarray:
         """d lambda / d f (so d f_d / d f = I + n_b grad^T)."""
         return -self.bias_terms(f)[1][1:] / self.null_vector
+
+
+@kernel
+def bias_terms_into(bias, nb, f, s):
+    """lambda = smax(f_b, max_i (f_min - f_i)/n_b,i) of ControllerModel.add_bias, with
+    smax(x) = w log(sum exp(x/w)) (shifted by the real maximum: complex-step safe), and the
+    softmax weights s (m + 1) written into `s`. bias = [f_b, f_min, w]."""
+    fb, fmin, w = bias[0], bias[1], bias[2]
+    m = f.shape[0]
+    mx = fb
+    for i in range(m):
+        xi = ((fmin - f[i]) / nb[i]).real
+        if xi > mx:
+            mx = xi
+    s[0] = np.exp((fb - mx) / w + 0.0 * f[0])
+    zs = s[0]
+    for i in range(m):
+        s[i + 1] = np.exp(((fmin - f[i]) / nb[i] - mx) / w)
+        zs = zs + s[i + 1]
+    for i in range(m + 1):
+        s[i] = s[i] / zs
+    return mx + w * np.log(zs)
+
+
+@kernel
+def add_bias_into(bias, nb, f, s, out):
+    """out = f + lambda n_b (ControllerModel.add_bias); returns lambda."""
+    lam = bias_terms_into(bias, nb, f, s)
+    for i in range(f.shape[0]):
+        out[i] = f[i] + lam * nb[i]
+    return lam
+
+
+def _warm():
+    nb = np.ones(4)
+    bias = np.array([10.0, 1.0, 0.2])
+    for f in (np.linspace(-3.0, 3.0, 4), np.linspace(-3.0, 3.0, 4) + 1e-30j):
+        s = np.empty(5, dtype=f.dtype)
+        bias_terms_into(bias, nb, f, s)
+        add_bias_into(bias, nb, f, s, np.empty(4, dtype=f.dtype))
+
+
+register_warmup("bias", _warm)
 
 
 def _get_attr(obj, dotted: str):

@@ -20,9 +20,54 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import Controller, register
+from controllers.base import Controller, add_bias_into, register
+from models.jit import kernel, register_warmup
 from models.signals import TendonCommand, TendonMeasurement
+from models.trajectory import sine_ramp_rows
 from models.validate import as_float, gain
+
+
+@kernel
+def pid_link_tension(e, z, integral, kp, kd, ki, wd, jj, ra, f_out, ed_out):
+    """The PID part of (5.7) as tendon tensions into f_out: -J_j (K_p e + K_d e' + K_i int e) / R_a,
+    with the derivative estimate e' = w_d (e - z) into ed_out."""
+    n, m = jj.shape[1], jj.shape[0]
+    for j in range(n):
+        ed_out[j] = wd * (e[j] - z[j])
+    for i in range(m):
+        acc = 0.0
+        for j in range(n):
+            acc += jj[i, j] * (kp[j] * e[j] + kd[j] * ed_out[j] + ki[j] * integral[j])
+        f_out[i] = -acc / ra[i]
+
+
+@kernel
+def pid_advance(e, z, integral, a, period_s):
+    """I+ = I + T e (forward rectangle), z+ = a z + (1 - a) e (exact for e held)."""
+    for j in range(e.shape[0]):
+        integral[j] = integral[j] + period_s * e[j]
+        z[j] = a * z[j] + (1.0 - a) * e[j]
+
+
+@kernel
+def pid_step(t, q, z, integral, kp, kd, ki, wd, a, period_s, jj, ra, nb, bias,
+             amp, omega, ramp_a, power, phase, offset, polys, work, tau_out):
+    """One sampled PID period (5.7): e from the trajectory kernel, tensions, bias, torques
+    tau = R_a f into tau_out; states advanced in place. work: (>= m + n + 1 + ...) scratch."""
+    n, m = q.shape[0], jj.shape[0]
+    rows = work[:n].reshape((1, n))
+    sine_ramp_rows(t, 0, amp, omega, ramp_a, power, phase, offset, polys, rows)
+    e = work[n:2 * n]
+    for j in range(n):
+        e[j] = rows[0, j] - q[j]
+    ed = work[2 * n:3 * n]
+    f = work[3 * n:3 * n + m]
+    s = work[3 * n + m:3 * n + 2 * m + 1]
+    pid_link_tension(e, z, integral, kp, kd, ki, wd, jj, ra, f, ed)
+    add_bias_into(bias, nb, f, s, tau_out)
+    for i in range(m):
+        tau_out[i] = ra[i] * tau_out[i]
+    pid_advance(e, z, integral, a, period_s)
 
 
 @register("pid")
@@ -42,6 +87,9 @@ class PID(Controller):
         self.a = float(np.exp(-self.wd * self.period_s))
         self.integral = np.zeros(n)
         self.z = np.zeros(n)
+        self._jj = np.ascontiguousarray(model.jj, dtype=float)
+        self._bias = model.bias_params()
+        self._work = np.zeros(3 * n + 2 * model.m + 1)
 
     def reset(self, meas: TendonMeasurement) -> None:
         e0 = self.traj.eval(meas.t, 0)[0] - meas.q
@@ -51,9 +99,11 @@ class PID(Controller):
     def link_tension(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The PID part of (5.7) as tendon tensions, -J_j (K_p e + K_d e' + K_i int e) / R_a,
         and the derivative estimate e'."""
-        ed = self.wd * (e - self.z)
-        u = self.kp * e + self.kd * ed + self.ki * self.integral
-        return -(self.model.jj @ u) / self.model.r_a, ed
+        f = np.empty(self.model.m)
+        ed = np.empty(self.model.n)
+        pid_link_tension(np.asarray(e, dtype=float), self.z, self.integral, self.kp, self.kd, self.ki,
+                         self.wd, self._jj, self.model.r_a, f, ed)
+        return f, ed
 
     def output(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         f_pid, ed = self.link_tension(e)
@@ -62,14 +112,31 @@ class PID(Controller):
 
     def advance(self, e: np.ndarray) -> None:
         """Advance the states over the period (discretisation in the module docstring)."""
-        self.integral = self.integral + self.period_s * e
-        self.z = self.a * self.z + (1.0 - self.a) * e
+        pid_advance(np.asarray(e, dtype=float), self.z, self.integral, self.a, self.period_s)
 
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
-        e = self.traj.eval(t, 0)[0] - meas.q
-        tau, _ = self.output(e)
-        self.advance(e)
+        tau = np.empty(self.model.m)
+        tr = self.traj
+        pid_step(float(t), np.asarray(meas.q, dtype=float), self.z, self.integral, self.kp, self.kd,
+                 self.ki, self.wd, self.a, self.period_s, self._jj, self.model.r_a,
+                 self.model.null_vector, self._bias, tr.amp, tr.omega, tr.ramp_a, tr.power, tr.phase,
+                 tr.offset, tr.polys, self._work, tau)
         return TendonCommand(tau=tau)
 
     def state(self):
         return {"integral": self.integral.copy(), "deriv_filter": self.z.copy()}
+
+
+def _warm():
+    from models.trajectory import SineRamp, Trajectory
+    tr = Trajectory([SineRamp(0.5, 1.0, 1.0, 3)] * 2)
+    jj = np.ones((4, 2))
+    tau = np.empty(4)
+    pid_step(0.1, np.zeros(2), np.zeros(2), np.zeros(2), np.ones(2), np.ones(2), np.ones(2), 1.0, 0.5,
+             1e-3, jj, np.ones(4), np.ones(4), np.array([1.0, 0.5, 0.2]), tr.amp, tr.omega, tr.ramp_a,
+             tr.power, tr.phase, tr.offset, tr.polys, np.zeros(20), tau)
+    pid_link_tension(np.zeros(2), np.zeros(2), np.zeros(2), np.ones(2), np.ones(2), np.ones(2), 1.0, jj,
+                     np.ones(4), np.empty(4), np.empty(2))
+
+
+register_warmup("pid", _warm)

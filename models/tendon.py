@@ -17,6 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from models.jit import kernel, register_warmup
+
+ONE_LINK, PLANAR_TWO_LINK = 0, 1          # link-model codes the kernels dispatch on
+
 
 class LinkModel:
     """Link dynamics M(q), V_m(q, q') and regressor Y with Y phi_r = M q'' + V_m q' + F_d q'."""
@@ -61,11 +65,13 @@ class OneLink(LinkModel):
     def friction(self, phi):
         return np.array([phi[1]])
 
+    code = ONE_LINK
+
     def regressor(self, q, qd, qdd):
-        return np.array([[qdd[0], qd[0]]])
+        return _call_regressor(self, regressor_into, q, qd, qdd)
 
     def regressor_dot(self, q, qd, qdd, qddd):
-        return np.array([[qddd[0], qdd[0]]])
+        return _call_regressor(self, regressor_dot_into, q, qd, qdd, qddd)
 
 
 class PlanarTwoLink(LinkModel):
@@ -91,24 +97,76 @@ class PlanarTwoLink(LinkModel):
     def friction(self, phi):
         return np.array([phi[3], phi[4]])                                # (4.3)
 
+    code = PLANAR_TWO_LINK
+
     def regressor(self, q, qd, qdd):
-        c2, s2 = np.cos(q[1]), np.sin(q[1])
-        y13 = (2 * qdd[0] + qdd[1]) * c2 - qd[1] * s2 * (2 * qd[0] + qd[1])   # (4.6)
-        y23 = qdd[0] * c2 + qd[0] * qd[0] * s2                                # (4.7)
-        return np.array([[qdd[0], qdd[1], y13, qd[0], 0.0],
-                         [0.0, qdd[0] + qdd[1], y23, 0.0, qd[1]]])          # (4.5)
+        return _call_regressor(self, regressor_into, q, qd, qdd)
 
     def regressor_dot(self, q, qd, qdd, qddd):
-        # time derivative of (4.5)-(4.7), q2' = qd[1]
-        c2, s2 = np.cos(q[1]), np.sin(q[1])
-        w = qd[1]
-        a = 2 * qdd[0] + qdd[1]
-        b = 2 * qd[0] + qd[1]
-        y13d = ((2 * qddd[0] + qddd[1]) * c2 - a * s2 * w
-                - (qdd[1] * s2 + w * w * c2) * b - w * s2 * a)
-        y23d = qddd[0] * c2 - qdd[0] * s2 * w + 2 * qd[0] * qdd[0] * s2 + qd[0] ** 2 * c2 * w
-        return np.array([[qddd[0], qddd[1], y13d, qdd[0], 0.0],
-                         [0.0, qddd[0] + qddd[1], y23d, 0.0, qdd[1]]])
+        return _call_regressor(self, regressor_dot_into, q, qd, qdd, qddd)
+
+
+def _call_regressor(model, fn, *vectors):
+    """Run a regressor kernel on vectors promoted to one dtype (float64 or complex128)."""
+    cplx = any(np.iscomplexobj(v) for v in vectors)
+    dt = np.complex128 if cplx else np.float64
+    args = [np.ascontiguousarray(v, dtype=dt) for v in vectors]
+    out = np.empty((model.n, len(model.param_names)), dtype=dt)
+    return fn(model.code, *args, out)
+
+
+@kernel
+def regressor_into(code, q, qd, qdd, out):
+    """Y(q, q', q'') of (1.10) into out (n x p); (4.5)-(4.7) for the planar two-link arm.
+    Type-generic: complex-step checks run this same source."""
+    if code == ONE_LINK:
+        out[0, 0] = qdd[0]
+        out[0, 1] = qd[0]
+        return out
+    c2, s2 = np.cos(q[1]), np.sin(q[1])
+    out[0, 0] = qdd[0]
+    out[0, 1] = qdd[1]
+    out[0, 2] = (2 * qdd[0] + qdd[1]) * c2 - qd[1] * s2 * (2 * qd[0] + qd[1])   # (4.6)
+    out[0, 3] = qd[0]
+    out[0, 4] = 0.0
+    out[1, 0] = 0.0
+    out[1, 1] = qdd[0] + qdd[1]
+    out[1, 2] = qdd[0] * c2 + qd[0] * qd[0] * s2                                # (4.7)
+    out[1, 3] = 0.0
+    out[1, 4] = qd[1]                                                            # (4.5)
+    return out
+
+
+@kernel
+def regressor_dot_into(code, q, qd, qdd, qddd, out):
+    """dY/dt along a trajectory with derivatives q', q'', q''' (time derivative of (4.5)-(4.7))."""
+    if code == ONE_LINK:
+        out[0, 0] = qddd[0]
+        out[0, 1] = qdd[0]
+        return out
+    c2, s2 = np.cos(q[1]), np.sin(q[1])
+    w = qd[1]                                    # q2'
+    a = 2 * qdd[0] + qdd[1]
+    b = 2 * qd[0] + qd[1]
+    out[0, 0] = qddd[0]
+    out[0, 1] = qddd[1]
+    out[0, 2] = ((2 * qddd[0] + qddd[1]) * c2 - a * s2 * w
+                 - (qdd[1] * s2 + w * w * c2) * b - w * s2 * a)
+    out[0, 3] = qdd[0]
+    out[0, 4] = 0.0
+    out[1, 0] = 0.0
+    out[1, 1] = qddd[0] + qddd[1]
+    out[1, 2] = qddd[0] * c2 - qdd[0] * s2 * w + 2 * qd[0] * qdd[0] * s2 + qd[0] ** 2 * c2 * w
+    out[1, 3] = 0.0
+    out[1, 4] = qdd[1]
+    return out
+
+
+def _warm():
+    for lm in (OneLink(), PlanarTwoLink()):
+        for z in (np.full(lm.n, 0.1), np.full(lm.n, 0.1 + 1e-30j)):
+            lm.regressor(z, z, z)
+            lm.regressor_dot(z, z, z, z)
 
 
 LINK_MODELS: dict[str, type[LinkModel]] = {m.name: m for m in (OneLink, PlanarTwoLink)}
@@ -157,3 +215,6 @@ def positive_null_vector(jj_t: np.ndarray) -> np.ndarray:
         raise ValueError("no positive bias vector in the null space of J_j^T "
                          "(Assumption 1.2 fails for this Jacobian)")
     return v / v.max()
+
+
+register_warmup("link regressors", _warm)

@@ -22,18 +22,14 @@ The functions accept complex `t`, so complex-step differentiation can check them
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import lru_cache
-from math import comb
 
 import numpy as np
 from numpy.polynomial import polynomial as P
 
+from models.jit import kernel, register_warmup
 from models.validate import ConfigError, as_float, require
-
-
-_BINOM = tuple(tuple(comb(k, j) for j in range(k + 1)) for k in range(12))
 
 
 @lru_cache(maxsize=64)
@@ -50,10 +46,48 @@ def _ramp_polys(ramp_a: float, power: int, order: int) -> tuple[np.ndarray, ...]
     return tuple(polys)
 
 
-@lru_cache(maxsize=64)
-def _ramp_poly_coeffs(ramp_a: float, power: int, order: int) -> tuple[tuple[float, ...], ...]:
-    """_ramp_polys as tuples of floats (what the Horner loop of derivative_list reads)."""
-    return tuple(tuple(float(c) for c in pk) for pk in _ramp_polys(ramp_a, power, order))
+MAX_ORDER = 6          # highest derivative any law asks for (psfb-thesis: q_d^(5) in tests)
+
+
+@kernel
+def sine_ramp_rows(t, order, amp, omega, ramp_a, power, phase, offset, polys, out):
+    """[q_d, q_d', ..., q_d^(order)] of every link at time t into out[:order+1, :n]
+    (module docstring). t may be float or complex (out of the same dtype): the one source of
+    the trajectory for the laws on the bus, complex-step checks and the continuous runner.
+
+    amp, omega, ramp_a, phase, offset: (n,) float64; power: (n,) int64; polys: (n, MAX_ORDER+1,
+    deg+1) coefficients of P_0..P_MAX_ORDER (lowest power first, zero-padded)."""
+    n = amp.shape[0]
+    zero = t * 0.0
+    h = np.empty(order + 1, dtype=out.dtype)
+    g = np.empty(order + 1, dtype=out.dtype)
+    ncoef = polys.shape[2]
+    for i in range(n):
+        e = np.exp(-ramp_a[i] * t ** power[i])
+        h[0] = 1.0 - e
+        for k in range(1, order + 1):
+            acc = zero
+            for c in range(ncoef - 1, -1, -1):          # Horner: P_k(t)
+                acc = acc * t + polys[i, k, c]
+            h[k] = -e * acc
+        w = omega[i]
+        arg = w * t + phase[i]
+        sn, cs = np.sin(arg), np.cos(arg)
+        wj = 1.0
+        for j in range(order + 1):                       # d^j/dt^j sin = sin, cos, -sin, -cos
+            r = j % 4
+            cyc = sn if r == 0 else (cs if r == 1 else (-sn if r == 2 else -cs))
+            g[j] = amp[i] * wj * cyc
+            wj = wj * w
+        for k in range(order + 1):                       # Leibniz rule
+            acc = zero
+            binom = 1.0
+            for j in range(k + 1):
+                acc = acc + binom * g[j] * h[k - j]
+                binom = binom * (k - j) / (j + 1)
+            out[k, i] = acc
+        out[0, i] = out[0, i] + offset[i]
+    return out
 
 
 @dataclass(frozen=True)
@@ -70,44 +104,16 @@ class SineRamp:
     def _ramp_polys(self, order: int) -> tuple[np.ndarray, ...]:
         return _ramp_polys(self.ramp_a, self.ramp_power, order)
 
-    def derivative_list(self, t, order: int) -> list:
-        """[q_d, q_d', ..., q_d^(order)] at time t as a list. A real t (float) is evaluated
-        with the math module (the sampled laws call this every period: numpy's per-call cost
-        on scalars would dominate); a complex or array t with numpy (complex-step checks)."""
-        if isinstance(t, float):
-            exp, sin, cos = math.exp, math.sin, math.cos
-        else:
-            exp, sin, cos = np.exp, np.sin, np.cos
-        e = exp(-self.ramp_a * t ** self.ramp_power)
-        polys = _ramp_poly_coeffs(self.ramp_a, self.ramp_power, order)
-        h = [1.0 - e]
-        for k in range(1, order + 1):
-            acc = 0.0
-            for c in reversed(polys[k]):           # Horner: P_k(t)
-                acc = acc * t + c
-            h.append(-e * acc)
-        w = self.omega_rad_s
-        arg = w * t + self.phase_rad
-        sn, cs = sin(arg), cos(arg)
-        cyc = (sn, cs, -sn, -cs)                   # d^j/dt^j sin = sin, cos, -sin, -cos, ...
-        g = [self.amplitude_rad * w ** j * cyc[j % 4] for j in range(order + 1)]
-        out = []
-        for k in range(order + 1):
-            row = _BINOM[k]
-            acc = 0.0
-            for j in range(k + 1):
-                acc = acc + row[j] * g[j] * h[k - j]
-            out.append(acc)
-        out[0] = out[0] + self.offset_rad
-        return out
-
     def derivatives(self, t, order: int) -> np.ndarray:
         """[q_d, q_d', ..., q_d^(order)] at time t (t may be complex)."""
-        return np.array(self.derivative_list(t, order))
+        return Trajectory([self]).eval(t, order)[:, 0]
+
+    def derivative_list(self, t, order: int) -> list:
+        return self.derivatives(t, order).tolist()
 
 
 class Trajectory:
-    """A vector of per-link SineRamp trajectories."""
+    """A vector of per-link SineRamp trajectories; evaluated by the `sine_ramp_rows` kernel."""
 
     def __init__(self, links: list[SineRamp]):
         if not links:
@@ -115,22 +121,62 @@ class Trajectory:
         self.links = list(links)
         self.n = len(links)
         self._last: tuple | None = None          # (t, order, rows) of the last real evaluation
+        polys = [_ramp_polys(lk.ramp_a, lk.ramp_power, MAX_ORDER) for lk in self.links]
+        deg = max(len(pk) for ps in polys for pk in ps)
+        self.polys = np.zeros((self.n, MAX_ORDER + 1, deg))
+        for i, ps in enumerate(polys):
+            for k, pk in enumerate(ps):
+                self.polys[i, k, :len(pk)] = pk
+        f = np.array
+        self.amp = f([lk.amplitude_rad for lk in self.links], dtype=float)
+        self.omega = f([lk.omega_rad_s for lk in self.links], dtype=float)
+        self.ramp_a = f([lk.ramp_a for lk in self.links], dtype=float)
+        self.power = f([lk.ramp_power for lk in self.links], dtype=np.int64)
+        self.phase = f([lk.phase_rad for lk in self.links], dtype=float)
+        self.offset = f([lk.offset_rad for lk in self.links], dtype=float)
+
+    def params(self) -> tuple:
+        """The kernel's trajectory arguments (what a law's fused step kernel takes)."""
+        return (self.amp, self.omega, self.ramp_a, self.power, self.phase, self.offset, self.polys)
+
+    def rows_into(self, t, order: int, out: np.ndarray) -> np.ndarray:
+        return sine_ramp_rows(t, order, self.amp, self.omega, self.ramp_a, self.power, self.phase,
+                              self.offset, self.polys, out)
 
     def eval(self, t, order: int = 2) -> np.ndarray:
-        """Array of shape (order+1, n): row k is d^k q_d / dt^k.
+        """Array of shape (order+1, n): row k is d^k q_d / dt^k; t float or complex.
 
         The last real evaluation is remembered: a second call at the same t with the same
         or a lower order (the controller core records q_d(t) right after the law asked for
         q_d .. q_d^(4) at t) returns a copy of its rows instead of evaluating again."""
-        if isinstance(t, (float, int)):
+        if order > MAX_ORDER:
+            raise ValueError(f"trajectory derivatives up to order {MAX_ORDER}, asked for {order}")
+        if isinstance(t, (float, int, np.floating, np.integer)):
             t = float(t)
             last = self._last
             if last is not None and last[0] == t and last[1] >= order:
                 return last[2][:order + 1].copy()
-            out = np.array(list(zip(*[lk.derivative_list(t, order) for lk in self.links])))
+            out = self.rows_into(t, order, np.empty((order + 1, self.n)))
             self._last = (t, order, out.copy())
             return out
-        return np.stack([lk.derivatives(t, order) for lk in self.links], axis=1)
+        if isinstance(t, (complex, np.complexfloating)):
+            return self.rows_into(complex(t), order, np.empty((order + 1, self.n), dtype=complex))
+        tt = np.asarray(t)
+        cplx = np.iscomplexobj(tt)
+        out = np.empty((order + 1, self.n) + tt.shape, dtype=complex if cplx else float)
+        for idx in np.ndindex(tt.shape):
+            ti = complex(tt[idx]) if cplx else float(tt[idx])
+            out[(slice(None), slice(None)) + idx] = self.eval(ti, order)
+        return out
+
+
+def _warm():
+    tr = Trajectory([SineRamp(0.5, 1.0, 1.0, 3)])
+    tr.eval(0.1, 4)
+    tr.eval(0.1 + 1e-30j, 4)
+
+
+register_warmup("trajectory", _warm)
 
 
 def trajectory_from_dict(cfg: dict, n_links: int, where: str = "trajectory") -> Trajectory:
