@@ -1,8 +1,12 @@
+from contextlib import contextmanager
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+import virtual_rig.tendon_plant as tp
 from hil.config import load_experiment
+from models.jit import JIT_ENABLED, py
 from models.tendon import tendon_elongation, tendon_force
 from virtual_rig.tendon_plant import TendonPlant
 
@@ -69,26 +73,45 @@ def test_all_three_rigs_load():
         assert (p.n, p.m) == (exp.model.n, exp.model.m)
 
 
+@contextmanager
+def interpreted(module):
+    """Inside: every kernel of `module` is its py_func (the same source, uncompiled, calling
+    the other kernels uncompiled too): the interpreted reference of the compiled plant."""
+    saved = {k: v for k, v in vars(module).items() if py(v) is not v}
+    for k, v in saved.items():
+        setattr(module, k, py(v))
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            setattr(module, k, v)
+
+
 @pytest.mark.parametrize("cfg", ["tendon-2link-4motor", "tendon-1link-2tendon", "tendon-2link-6tendon"])
-def test_float_path_equals_numpy_path(cfg):
-    """TendonPlant.step (the float-by-float _ScalarDynamics of the two thesis link models)
-    against step_reference (numpy deriv): the same equations, equal to rounding."""
+def test_compiled_kernel_equals_interpreted_kernel(cfg):
+    """TendonPlant.step (the compiled RK4 kernel of the two thesis link models) against the
+    same kernels uncompiled (py(kernel), numpy scalars): the same equations, equal to rounding."""
     p = load_experiment(ROOT / "configs" / f"{cfg}.yaml").rig_params()
     a, b = TendonPlant(p), TendonPlant(p)
-    assert a._fast is not None
+    assert not JIT_ENABLED or py(tp.tendon_rk4_k) is not tp.tendon_rk4_k
     rng = np.random.default_rng(5)
-    for _ in range(400):
-        tau = 0.1 + 0.08 * rng.standard_normal(p.m)
+    taus = 0.1 + 0.08 * rng.standard_normal((400, p.m))
+    for tau in taus:
         a.step(tau, 0.001)
-        b.step_reference(tau, 0.001)
+    with interpreted(tp):
+        for tau in taus:
+            b.step(tau, 0.001)
+        d_ref = b.deriv(b.x, tau)
     assert np.max(np.abs(b.x)) > 1e-3                       # something moved
     np.testing.assert_allclose(a.x, b.x, rtol=1e-9, atol=1e-12)
-    assert np.all(a._fast.deriv(b.x.tolist(), list(tau)) == pytest.approx(b.deriv(b.x, tau), rel=1e-12, abs=1e-9))
+    assert np.all(a.deriv(b.x, tau) == pytest.approx(d_ref, rel=1e-12, abs=1e-9))
 
 
-def test_float_tension_equals_numpy_tension(params):
+def test_compiled_tension_equals_interpreted_tension(params):
     plant = TendonPlant(params)
     rng = np.random.default_rng(2)
-    for _ in range(300):
-        x = plant.initial_state() + rng.normal(0, 0.02, plant.initial_state().shape)
-        np.testing.assert_allclose(plant.tension(x), plant.tension_reference(x), rtol=1e-12, atol=1e-12)
+    xs = [plant.initial_state() + rng.normal(0, 0.02, plant.initial_state().shape) for _ in range(300)]
+    with interpreted(tp):
+        ref = [plant.tension(x) for x in xs]
+    for x, fr in zip(xs, ref):
+        np.testing.assert_allclose(plant.tension(x), fr, rtol=1e-12, atol=1e-12)

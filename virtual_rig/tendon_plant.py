@@ -14,15 +14,26 @@ smoothed Coulomb term tau_c are plant effects the thesis's model (1.3)-(1.4) doe
 have; both are set per rig in YAML (0 turns them off) and the controllers never see
 them. The fixed-step integrator is classical RK4 with `substeps` steps per period,
 checked against solve_ivp in tests/test_plant.py.
+
+Numeric core (DESIGN.md, issue 16): the equations above exist once, as the numba kernels
+`tendon_elongation_k`, `tendon_tension_k`, `tendon_rhs_k` and `tendon_rk4_k` below, on flat
+float64 arrays prepared once in TendonPlant.__init__ (`plant_parameters`):
+
+    par = [w_c, coulomb_on, phi (5 slots), J_j (m x n, row-major), R_a, l_0, s2, s3, c_t,
+           B, tau_c, J]                                     (each of the last eight: m values)
+
+and a link-model code (ONE_LINK, PLANAR_TWO_LINK; n follows from it). TendonPlant owns the
+arrays and calls the kernels; `models.jit.py(kernel)` is the same source uncompiled (the
+tests' interpreted reference), solve_ivp the independent check.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from models.tendon import LINK_MODELS, LinkModel, tendon_elongation, tendon_force
+from models.jit import kernel, register_warmup
+from models.tendon import LINK_MODELS, LinkModel, tendon_elongation
 from models.validate import (ConfigError, as_float, as_matrix, as_vector, no_extra_keys,
                              require)
 
@@ -139,17 +150,158 @@ class TendonRigParams:
                    cell_noise=noise, seed=seed, substeps=sub)
 
 
+# ---------------------------------------------------------------------------- numeric core
+ONE_LINK, PLANAR_TWO_LINK = 0, 1
+MODEL_CODES = {"one_link": ONE_LINK, "planar_two_link": PLANAR_TWO_LINK}
+N_PHI = 5          # phi slots in par (planar_two_link: p1, p2, p3, fd1, fd2; one_link: p1, fd1)
+_J0 = 2 + N_PHI    # offset of J_j in par
+
+
+def plant_parameters(p: TendonRigParams) -> tuple[int, np.ndarray]:
+    """(model code, par) of the kernels; par's layout is in the module docstring."""
+    name = p.link_model.name
+    if name not in MODEL_CODES:
+        raise ConfigError(f"links.model: no plant kernel for link model {name!r} "
+                          f"(kernels exist for {sorted(MODEL_CODES)})")
+    phi = np.zeros(N_PHI)
+    phi[:len(p.phi)] = p.phi
+    coulomb_on = 1.0 if bool(np.any(p.coulomb)) else 0.0
+    par = np.concatenate([[float(p.coulomb_speed), coulomb_on], phi, np.asarray(p.jj, float).ravel(),
+                          p.r_a, p.l0, p.s2, p.s3, p.tendon_damping, p.b_m, p.coulomb, p.j_m])
+    return MODEL_CODES[name], np.ascontiguousarray(par, dtype=np.float64)
+
+
+@kernel
+def tendon_elongation_k(x, n, m, par, l, ld):
+    """l = J_j q + R_a theta + l_0 and l' = J_j q' + R_a theta' ((1.4), integrated with
+    constant J_j) into l, ld; J_j q summed column by column from j = 0."""
+    ro = _J0 + m * n
+    lo = ro + m
+    for i in range(m):
+        r = _J0 + i * n
+        jq = par[r] * x[0]
+        jqd = par[r] * x[n]
+        for j in range(1, n):
+            jq += par[r + j] * x[j]
+            jqd += par[r + j] * x[n + j]
+        l[i] = jq + par[ro + i] * x[2 * n + i] + par[lo + i]
+        ld[i] = jqd + par[ro + i] * x[2 * n + m + i]
+
+
+@kernel
+def tendon_tension_k(x, n, m, par, f, ld):
+    """f_i = max(0, s2 l + s3 l^3 + c_t l')  if l_i > 0, else 0  ((5.1), tendon damping c_t,
+    slack branch) into f; ld receives l'."""
+    tendon_elongation_k(x, n, m, par, f, ld)
+    s2o = _J0 + m * n + 2 * m
+    s3o = s2o + m
+    cto = s3o + m
+    for i in range(m):
+        li = f[i]
+        if li.real > 0.0:
+            fi = (par[s2o + i] + par[s3o + i] * li * li) * li + par[cto + i] * ld[i]
+            f[i] = fi if fi.real > 0.0 else 0.0
+        else:
+            f[i] = 0.0
+
+
+@kernel
+def tendon_rhs_k(x, tau, model, par, f, ld, out):
+    """x' = F(x, tau) into out, x = [q, q', theta, theta']:
+        M(q) q'' = -V_m(q, q') q' - F_d q' - J_j^T f              (1.2) with (4.1)-(4.3), G = 0
+        J theta'' = tau - B theta' - tau_c tanh(theta'/w_c) - R_a f   (1.3) + smoothed Coulomb
+    M^-1 in closed form (2x2). f, ld: work arrays of m (f holds the tensions afterwards)."""
+    m = tau.shape[0]
+    n = 2 if model == PLANAR_TWO_LINK else 1
+    tendon_tension_k(x, n, m, par, f, ld)
+    tq0 = 0.0                                  # -J_j^T f
+    tq1 = 0.0
+    for i in range(m):
+        r = _J0 + i * n
+        tq0 -= par[r] * f[i]
+        if n == 2:
+            tq1 -= par[r + 1] * f[i]
+    if model == PLANAR_TWO_LINK:
+        p1, p2, p3, fd1, fd2 = par[2], par[3], par[4], par[5], par[6]
+        qd0, qd1 = x[2], x[3]
+        c2, s2 = np.cos(x[1]), np.sin(x[1])
+        r0 = p3 * s2 * qd1 * qd0 + p3 * s2 * (qd0 + qd1) * qd1 - fd1 * qd0 + tq0   # -V_m q' (4.2), -F_d q'
+        r1 = -p3 * s2 * qd0 * qd0 - fd2 * qd1 + tq1
+        a, b, d = p1 + 2 * p3 * c2, p2 + p3 * c2, p2                               # M (4.1)
+        det = a * d - b * b
+        out[0], out[1] = qd0, qd1
+        out[2] = (d * r0 - b * r1) / det
+        out[3] = (a * r1 - b * r0) / det
+    else:
+        out[0] = x[1]
+        out[1] = (-par[3] * x[1] + tq0) / par[2]                  # M = p1, F_d = f_d1
+    ro = _J0 + m * n
+    bo = ro + 5 * m          # R_a, l_0, s2, s3, c_t precede B
+    tco = bo + m
+    jmo = tco + m
+    wc = par[0]
+    coulomb_on = par[1] != 0.0
+    for i in range(m):
+        thd = x[2 * n + m + i]
+        fric = par[bo + i] * thd
+        if coulomb_on:
+            fric += par[tco + i] * np.tanh(thd / wc)
+        out[2 * n + i] = thd
+        out[2 * n + m + i] = (tau[i] - fric - par[ro + i] * f[i]) / par[jmo + i]
+
+
+@kernel
+def tendon_rk4_k(x, tau, model, par, period_s, substeps, work):
+    """One period with tau held (zero-order hold): `substeps` classical RK4 steps of
+    tendon_rhs_k, x advanced in place. work: (7, x.size) scratch (k1..k4, stage, f, l')."""
+    m = tau.shape[0]
+    size = x.shape[0]
+    h = period_s / substeps
+    k1, k2, k3, k4, xt = work[0], work[1], work[2], work[3], work[4]
+    f, ld = work[5, :m], work[6, :m]
+    for _ in range(substeps):
+        tendon_rhs_k(x, tau, model, par, f, ld, k1)
+        for i in range(size):
+            xt[i] = x[i] + 0.5 * h * k1[i]
+        tendon_rhs_k(xt, tau, model, par, f, ld, k2)
+        for i in range(size):
+            xt[i] = x[i] + 0.5 * h * k2[i]
+        tendon_rhs_k(xt, tau, model, par, f, ld, k3)
+        for i in range(size):
+            xt[i] = x[i] + h * k3[i]
+        tendon_rhs_k(xt, tau, model, par, f, ld, k4)
+        for i in range(size):
+            x[i] = x[i] + (h / 6.0) * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i])
+
+
+# ---------------------------------------------------------------------------- the object
 class TendonPlant:
-    """Continuous dynamics x' = f(x, tau) and a fixed-step RK4 integrator."""
+    """Continuous dynamics x' = f(x, tau) and a fixed-step RK4 integrator (the kernels above).
+
+    `x` is the plant's own array, advanced in place by `step`; assigning `plant.x = v` copies
+    v into it (copy `plant.x` to keep a snapshot)."""
 
     def __init__(self, p: TendonRigParams):
         self.p = p
         self.n, self.m = p.n, p.m
-        self.jjt = p.jj.T.copy()
-        self._fd = p.link_model.friction(p.phi)
-        self._has_coulomb = bool(np.any(p.coulomb))
-        self._fast = _ScalarDynamics(p) if p.link_model.name in _ScalarDynamics.MODELS else None
-        self.x = self.initial_state()
+        self.model_code, self.par = plant_parameters(p)
+        self.substeps = int(p.substeps)
+        size = 2 * self.n + 2 * self.m
+        self._work = np.zeros((7, size))
+        self._f = np.zeros(self.m)
+        self._ld = np.zeros(self.m)
+        self._x = self.initial_state()
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._x
+
+    @x.setter
+    def x(self, value) -> None:
+        value = np.asarray(value, dtype=np.float64)
+        if value.shape != self._x.shape:
+            raise ValueError(f"plant state must have shape {self._x.shape}, got {value.shape}")
+        self._x[:] = value
 
     def initial_state(self) -> np.ndarray:
         x = np.zeros(2 * self.n + 2 * self.m)
@@ -160,73 +312,43 @@ class TendonPlant:
         n, m = self.n, self.m
         return x[:n], x[n:2 * n], x[2 * n:2 * n + m], x[2 * n + m:]
 
+    def _arrays(self, x, tau=None):
+        """x (and tau) as contiguous arrays of one kernel dtype: float64, or complex128 when
+        either is complex."""
+        cplx = np.iscomplexobj(x) or (tau is not None and np.iscomplexobj(tau))
+        dt = np.complex128 if cplx else np.float64
+        x = np.ascontiguousarray(x, dtype=dt)
+        return (x, dt) if tau is None else (x, np.ascontiguousarray(tau, dtype=dt), dt)
+
     def elongation(self, x) -> np.ndarray:
-        q, _, th, _ = self.split(x)
-        return self.p.jj @ q + self.p.r_a * th + self.p.l0
+        x, dt = self._arrays(x)
+        l = np.empty(self.m, dtype=dt)
+        tendon_elongation_k(x, self.n, self.m, self.par, l, np.empty(self.m, dtype=dt))
+        return l
 
     def tension(self, x) -> np.ndarray:
-        if self._fast is not None:
-            return np.array(self._fast.tension(x.tolist()))
-        return self.tension_reference(x)
-
-    def tension_reference(self, x) -> np.ndarray:
-        n, m = self.n, self.m
-        p = self.p
-        l = p.jj @ x[:n] + p.r_a * x[2 * n:2 * n + m] + p.l0
-        ld = p.jj @ x[n:2 * n] + p.r_a * x[2 * n + m:]
-        taut = l > 0.0
-        lp = l * taut
-        f = (p.s2 + p.s3 * lp * lp) * lp + p.tendon_damping * ld
-        return np.maximum(f, 0.0) * taut
+        x, dt = self._arrays(x)
+        f = np.empty(self.m, dtype=dt)
+        ld = self._ld if dt is np.float64 else np.empty(self.m, dtype=dt)
+        tendon_tension_k(x, self.n, self.m, self.par, f, ld)
+        return f
 
     def deriv(self, x, tau) -> np.ndarray:
-        p = self.p
-        n, m = self.n, self.m
-        q, qd = x[:n], x[n:2 * n]
-        thd = x[2 * n + m:]
-        f = self.tension_reference(x)
-        lm = p.link_model
-        rhs = -lm.coriolis_times_qd(p.phi, q, qd) - self._fd * qd - self.jjt @ f
-        mm = lm.mass_matrix(p.phi, q)
-        if n == 1:
-            qdd = rhs / mm[0, 0]
-        elif n == 2:                      # closed-form 2x2 solve (hot path)
-            a, b, c, d = mm[0, 0], mm[0, 1], mm[1, 0], mm[1, 1]
-            det = a * d - b * c
-            qdd = np.array([(d * rhs[0] - b * rhs[1]) / det, (a * rhs[1] - c * rhs[0]) / det])
+        """x' (a new array: integrators keep it)."""
+        x, tau, dt = self._arrays(x, tau)
+        out = np.empty(x.shape[0], dtype=dt)
+        if dt is np.float64:
+            f, ld = self._f, self._ld
         else:
-            qdd = np.linalg.solve(mm, rhs)
-        fric = p.b_m * thd
-        if self._has_coulomb:
-            fric = fric + p.coulomb * np.tanh(thd / p.coulomb_speed)
-        thdd = (tau - fric - p.r_a * f) / p.j_m
-        out = np.empty_like(x)
-        out[:n] = qd
-        out[n:2 * n] = qdd
-        out[2 * n:2 * n + m] = thd
-        out[2 * n + m:] = thdd
+            f, ld = np.empty(self.m, dtype=dt), np.empty(self.m, dtype=dt)
+        tendon_rhs_k(x, tau, self.model_code, self.par, f, ld, out)
         return out
 
     def step(self, tau, period_s: float) -> None:
-        """Advance self.x by one period with tau held constant (zero-order hold). The two
-        link models of the thesis take the float-by-float path (`_ScalarDynamics`, the same
-        equations and RK4 without numpy's per-call cost on 12-element arrays); others, and
-        `step_reference`, the numpy path of `deriv`."""
-        if self._fast is not None:
-            self.x = np.array(self._fast.rk4(self.x.tolist(), [float(v) for v in tau], period_s))
-            return
-        self.step_reference(tau, period_s)
-
-    def step_reference(self, tau, period_s: float) -> None:
-        h = period_s / self.p.substeps
-        x = self.x
-        for _ in range(self.p.substeps):
-            k1 = self.deriv(x, tau)
-            k2 = self.deriv(x + 0.5 * h * k1, tau)
-            k3 = self.deriv(x + 0.5 * h * k2, tau)
-            k4 = self.deriv(x + h * k3, tau)
-            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        self.x = x
+        """Advance self.x in place by one period with tau held constant (zero-order hold):
+        `substeps` RK4 steps (tendon_rk4_k)."""
+        tendon_rk4_k(self._x, np.ascontiguousarray(tau, dtype=np.float64), self.model_code, self.par,
+                     float(period_s), self.substeps, self._work)
 
     def static_equilibrium_theta(self, bias_tension: np.ndarray, q: np.ndarray | None = None) -> np.ndarray:
         """Motor angles at which every tendon carries `bias_tension` with links at q (analytic)."""
@@ -235,96 +357,17 @@ class TendonPlant:
         return (l - self.p.jj @ q - self.p.l0) / self.p.r_a
 
 
-class _ScalarDynamics:
-    """deriv() and RK4 of TendonPlant in Python floats for one_link / planar_two_link.
+def _warm_up() -> None:
+    """Both link models (one specialisation each: the code is a runtime int), float64."""
+    for model, n, m in ((PLANAR_TWO_LINK, 2, 4), (ONE_LINK, 1, 2)):
+        size = 2 * n + 2 * m
+        par = np.ones(_J0 + m * n + 8 * m)
+        x, tau = np.zeros(size), np.zeros(m)
+        f, ld, out = np.zeros(m), np.zeros(m), np.zeros(size)
+        tendon_rhs_k(x, tau, model, par, f, ld, out)
+        tendon_tension_k(x, n, m, par, f, ld)
+        tendon_elongation_k(x, n, m, par, f, ld)
+        tendon_rk4_k(x, tau, model, par, 0.001, 4, np.zeros((7, size)))
 
-    Same equations as TendonPlant.deriv ((1.2)-(1.4), (4.1)-(4.3), (5.1), tendon damping,
-    smoothed Coulomb friction); for a 12-element state a float loop costs a fraction of
-    ~40 numpy calls on tiny arrays. tests/test_plant.py holds it equal to the numpy path
-    to rounding and both to solve_ivp."""
 
-    MODELS = ("one_link", "planar_two_link")
-
-    def __init__(self, p: TendonRigParams):
-        self.n, self.m = p.n, p.m
-        self.two = p.link_model.name == "planar_two_link"
-        self.phi = [float(v) for v in p.phi]
-        self.jj = [[float(v) for v in row] for row in p.jj]        # m x n
-        self.ra = [float(v) for v in p.r_a]
-        self.l0 = [float(v) for v in p.l0]
-        self.s2 = [float(v) for v in p.s2]
-        self.s3 = [float(v) for v in p.s3]
-        self.ct = [float(v) for v in p.tendon_damping]
-        self.bm = [float(v) for v in p.b_m]
-        self.tc = [float(v) for v in p.coulomb] if bool(np.any(p.coulomb)) else None
-        self.wc = float(p.coulomb_speed)
-        self.jm = [float(v) for v in p.j_m]
-        self.substeps = int(p.substeps)
-
-    def tension(self, x) -> list:
-        """f of TendonPlant.tension, x a list."""
-        n, m = self.n, self.m
-        jj, ra, l0 = self.jj, self.ra, self.l0
-        q, qd = x[:n], x[n:2 * n]
-        th, thd = x[2 * n:2 * n + m], x[2 * n + m:]
-        f = [0.0] * m
-        for i in range(m):
-            row = jj[i]
-            # J_j q + R_a theta + l_0 in the numpy path's order; numpy's matmul may still
-            # round differently in the last bit (tests hold the two within 1e-12)
-            jq = row[0] * q[0]
-            jqd = row[0] * qd[0]
-            for j in range(1, n):
-                jq += row[j] * q[j]
-                jqd += row[j] * qd[j]
-            l = jq + ra[i] * th[i] + l0[i]
-            ld = jqd + ra[i] * thd[i]
-            if l > 0.0:
-                fi = (self.s2[i] + self.s3[i] * l * l) * l + self.ct[i] * ld
-                f[i] = fi if fi > 0.0 else 0.0
-        return f
-
-    def deriv(self, x, tau):
-        n, m = self.n, self.m
-        jj, ra = self.jj, self.ra
-        qd, thd = x[n:2 * n], x[2 * n + m:]
-        q = x[:n]
-        f = self.tension(x)
-        # link torque of the tendons: -J_j^T f
-        tq = [0.0] * n
-        for i in range(m):
-            row, fi = jj[i], f[i]
-            for j in range(n):
-                tq[j] -= row[j] * fi
-        phi = self.phi
-        if self.two:
-            p1, p2, p3, fd1, fd2 = phi
-            c2, s2 = math.cos(q[1]), math.sin(q[1])
-            r0 = p3 * s2 * qd[1] * qd[0] + p3 * s2 * (qd[0] + qd[1]) * qd[1] - fd1 * qd[0] + tq[0]
-            r1 = -p3 * s2 * qd[0] * qd[0] - fd2 * qd[1] + tq[1]
-            a, b, d = p1 + 2 * p3 * c2, p2 + p3 * c2, p2
-            det = a * d - b * b
-            qdd = [(d * r0 - b * r1) / det, (a * r1 - b * r0) / det]
-        else:
-            qdd = [(-phi[1] * qd[0] + tq[0]) / phi[0]]
-        thdd = [0.0] * m
-        tc, wc = self.tc, self.wc
-        for i in range(m):
-            fric = self.bm[i] * thd[i]
-            if tc is not None:
-                fric += tc[i] * math.tanh(thd[i] / wc)
-            thdd[i] = (tau[i] - fric - ra[i] * f[i]) / self.jm[i]
-        return list(qd) + qdd + list(thd) + thdd
-
-    def rk4(self, x, tau, period_s):
-        h = period_s / self.substeps
-        d = self.deriv
-        size = len(x)
-        rng = range(size)
-        for _ in range(self.substeps):
-            k1 = d(x, tau)
-            k2 = d([x[i] + 0.5 * h * k1[i] for i in rng], tau)
-            k3 = d([x[i] + 0.5 * h * k2[i] for i in rng], tau)
-            k4 = d([x[i] + h * k3[i] for i in rng], tau)
-            x = [x[i] + (h / 6.0) * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in rng]
-        return x
+register_warmup("tendon plant", _warm_up)
