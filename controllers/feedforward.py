@@ -27,7 +27,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import Controller, register
+from controllers.base import Controller, add_bias_into, register
+from controllers.link_kernels import link_rates_into, link_tension_into, phi_hat_into, promote
+from models.jit import kernel
+from models.tendon import regressor_dot_into, regressor_into
+from models.trajectory import sine_ramp_rows
 from models.signals import TendonCommand, TendonMeasurement
 from models.validate import ConfigError, as_matrix, gain
 
@@ -83,6 +87,9 @@ class LinkFilterAdaptation:
         self.i2 = np.zeros(p)
         self.yd0e0 = np.zeros(p)
         self.phi0 = model.phi_hat0.copy()
+        self.code = model.link_model.code
+        self.kargs = (self.code, self.a1, self.a2, self.a3, self.k, np.ascontiguousarray(self.ks_mat),
+                      self.gamma, self.phi0, np.ascontiguousarray(self.pinv), self.lam, self.c)
 
     def reset(self, e0: np.ndarray, yd0: np.ndarray) -> None:
         self.w = self.k * e0                 # e_f(0) = 0
@@ -98,20 +105,72 @@ class LinkFilterAdaptation:
 
     def phi_hat_from(self, e, yd, i1, i2, yd0e0) -> np.ndarray:
         """(3.102) with its last sign corrected, for integrals I_1, I_2 kept anywhere."""
-        return self.phi0 + self.gamma * (i1 + yd.T @ e - yd0e0 - i2)
+        dt, (e, yd, i1, i2, yd0e0) = promote(e, yd, i1, i2, yd0e0)
+        return phi_hat_into(self.kargs, i1, i2, yd0e0, yd, e, np.empty(yd.shape[1], dtype=dt))
 
     def advance(self, e: np.ndarray, ef: np.ndarray, yd: np.ndarray, yd_dot: np.ndarray) -> None:
-        self.i1 = self.i1 + self.T * (yd.T @ (self.a1 * e + self.a2 * ef))
-        self.i2 = self.i2 + self.T * (yd_dot.T @ e)
-        self.w = self.ad * self.w + self.bd * e
+        link_filter_advance(self.kargs, self.T, self.ad, self.bd, np.asarray(e, dtype=float),
+                            np.asarray(ef, dtype=float), np.ascontiguousarray(yd, dtype=float),
+                            np.ascontiguousarray(yd_dot, dtype=float), self.w, self.i1, self.i2)
 
     def rates(self, w, e, ef, yd, ydd):
         """Continuous-time derivatives of w (3.101), I_1 and I_2 (docs/psfb.md (D.1))."""
-        return (-self.lam * w + self.c * e, yd.T @ (self.a1 * e + self.a2 * ef), ydd.T @ e)
+        dt, (w, e, ef, yd, ydd) = promote(w, e, ef, yd, ydd)
+        p = yd.shape[1]
+        out = (np.empty(w.shape[0], dtype=dt), np.empty(p, dtype=dt), np.empty(p, dtype=dt))
+        link_rates_into(self.kargs, w, e, ef, yd, ydd, *out)
+        return out
 
     def desired_tension(self, e, ef, yd, phi_hat) -> np.ndarray:
         """(3.10) without the bias term."""
-        return self.pinv @ (-yd @ phi_hat + self.ks_mat @ (self.k * ef - e))
+        dt, (e, ef, yd, phi_hat) = promote(e, ef, yd, phi_hat)
+        return link_tension_into(self.kargs, e, ef, yd, phi_hat, np.empty(yd.shape[0], dtype=dt),
+                                 np.empty(self.pinv.shape[0], dtype=dt))
+
+
+@kernel
+def link_filter_advance(lk, period_s, ad, bd, e, ef, yd, ydd, w, i1, i2):
+    """Sampled step of the link filter and adaptation: I_1, I_2 by the forward rectangle,
+    w by the exact discretisation of (3.101) for e held (w+ = a_d w + b_d e)."""
+    n, p = yd.shape
+    i1dot = np.empty(p)
+    i2dot = np.empty(p)
+    wdot = np.empty(n)
+    link_rates_into(lk, w, e, ef, yd, ydd, wdot, i1dot, i2dot)
+    for j in range(p):
+        i1[j] = i1[j] + period_s * i1dot[j]
+        i2[j] = i2[j] + period_s * i2dot[j]
+    for i in range(n):
+        w[i] = ad[i] * w[i] + bd[i] * e[i]
+
+
+@kernel
+def feedforward_step(t, q, w, i1, i2, yd0e0, lk, period_s, ad, bd, bias, nb, ra, tp, tau_out, phi_out):
+    """One period of the feed-forward law (module docstring): tau = R_a (f_d + lambda n_b);
+    phi_hat into phi_out; w, I_1, I_2 advanced in place. Returns lambda. tp: trajectory params."""
+    n, m = q.shape[0], ra.shape[0]
+    p = i1.shape[0]
+    d = np.empty((4, n))
+    sine_ramp_rows(t, 3, tp[0], tp[1], tp[2], tp[3], tp[4], tp[5], tp[6], d)
+    yd = np.empty((n, p))
+    ydd = np.empty((n, p))
+    regressor_into(lk[0], d[0], d[1], d[2], yd)
+    regressor_dot_into(lk[0], d[0], d[1], d[2], d[3], ydd)
+    e = np.empty(n)
+    ef = np.empty(n)
+    k = lk[4]
+    for i in range(n):
+        e[i] = d[0, i] - q[i]
+        ef[i] = w[i] - k[i] * e[i]                  # (3.100)
+    phi_hat_into(lk, i1, i2, yd0e0, yd, e, phi_out)
+    f = np.empty(m)
+    link_tension_into(lk, e, ef, yd, phi_out, np.empty(n), f)
+    s = np.empty(m + 1)
+    lam = add_bias_into(bias, nb, f, s, tau_out)
+    for r in range(m):
+        tau_out[r] = ra[r] * tau_out[r]
+    link_filter_advance(lk, period_s, ad, bd, e, ef, yd, ydd, w, i1, i2)
+    return lam
 
 
 @register("feedforward")
@@ -124,6 +183,7 @@ class FeedForward(Controller):
         self.filt = LinkFilterAdaptation(gains, "gains.feedforward", model, period_s, self.jj_t_pinv)
         self.last_phi_hat = model.phi_hat0.copy()
         self.last_lambda = 0.0
+        self._bias = model.bias_params()
 
     def _yd(self, t):
         d = self.traj.eval(t, 3)
@@ -135,15 +195,13 @@ class FeedForward(Controller):
         self.filt.reset(d[0] - meas.q, yd)
 
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
-        d, yd, yd_dot = self._yd(t)
-        e = d[0] - meas.q
-        ef = self.filt.e_f(e)
-        phi_hat = self.filt.phi_hat(e, yd)
-        f_d = self.filt.desired_tension(e, ef, yd, phi_hat)
-        f, self.last_lambda = self.model.add_bias(f_d)
-        self.last_phi_hat = phi_hat
-        self.filt.advance(e, ef, yd, yd_dot)
-        return TendonCommand(tau=self.tension_to_torque(f))
+        lk = self.filt
+        tau = np.empty(self.model.m)
+        self.last_lambda = feedforward_step(
+            float(t), np.asarray(meas.q, dtype=float), lk.w, lk.i1, lk.i2, lk.yd0e0, lk.kargs, lk.T,
+            lk.ad, lk.bd, self._bias, self.model.null_vector, self.model.r_a, self.traj.params(), tau,
+            self.last_phi_hat)
+        return TendonCommand(tau=tau)
 
     def state(self):
         return {"w": self.filt.w.copy(), "I1": self.filt.i1.copy(), "I2": self.filt.i2.copy(),

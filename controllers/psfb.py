@@ -33,6 +33,7 @@ import numpy as np
 from controllers.base import register
 from controllers.continuous import ContinuousLaw, StateLayout, complex_step
 from controllers.feedforward import LinkFilterAdaptation
+from controllers.link_kernels import desired_tension_into, promote
 from models.signals import TendonMeasurement
 from models.tendon import tendon_elongation
 from models.validate import as_float, gain
@@ -58,6 +59,7 @@ class AdaptiveLinkLaw(ContinuousLaw):
         self.link = LinkFilterAdaptation(gains, self.where, model, period_s, self.jj_t_pinv,
                                          matrix_ks=self.matrix_ks)
         self.yd0e0 = np.zeros(len(model.link_model.param_names))    # Y_d(0)^T e(0) of (3.102)
+        self._bias = model.bias_params()
 
     def declare_link_filter(self) -> None:
         """w of (3.101) is linear in e: exact ZOH in the sampled step."""
@@ -74,17 +76,16 @@ class AdaptiveLinkLaw(ContinuousLaw):
 
     def desired_tension(self, d, e, ef, phr):
         """f_d of (3.10) with the smooth null-space bias, and F_0, the part of f_d' that is
-        known (f_d' = F_0 + F_1 eta, docs/psfb.md (D.3)). Complex-safe; d = [q_d .. q_d^(3)]."""
-        lk = self.link
-        lm = self.model.link_model
-        yd = lm.regressor(d[0], d[1], d[2])
-        ydd = lm.regressor_dot(d[0], d[1], d[2], d[3])
-        a = lk.desired_tension(e, ef, yd, phr)
-        a_dot0 = self.jj_t_pinv @ (-ydd @ phr + lk.ks_mat @ (lk.k * (-lk.a3 * ef + lk.a2 * e)
-                                                             - (-lk.a1 * e - lk.a2 * ef)))
-        f_d, _ = self.model.add_bias(a)
-        f0 = a_dot0 + self.model.null_vector * self.model.bias_gradient(a) @ a_dot0
-        return f_d, f0
+        known (f_d' = F_0 + F_1 eta, docs/psfb.md (D.3)): the `desired_tension_into` kernel.
+        Complex-safe; d = [q_d .. q_d^(3)]."""
+        dt, (d, e, ef, phr) = promote(d, e, ef, phr)
+        n, m = self.model.n, self.model.m
+        p = len(self.model.link_model.param_names)
+        fd, f0 = np.empty(m, dtype=dt), np.empty(m, dtype=dt)
+        desired_tension_into(self.link.kargs, self._bias, self.model.null_vector, d, e, ef, phr,
+                             np.empty((n, p), dtype=dt), np.empty((n, p), dtype=dt),
+                             np.empty(2 * n + m, dtype=dt), np.empty(m + 1, dtype=dt), fd, f0)
+        return fd, f0
 
     def phi_hat_r(self, e, yd, xs):
         return self.link.phi_hat_from(e, yd, xs["I1"], xs["I2"], self.yd0e0)

@@ -41,9 +41,13 @@ import numpy as np
 
 from controllers.base import register
 from controllers.continuous import StateLayout
+from controllers.base import Controller
+from controllers.link_kernels import desired_tension_into, link_rates_into, phi_hat_into
 from controllers.psfb import AdaptiveLinkLaw, actuator_filter_matrix
-from models.signals import TendonMeasurement
-from models.tendon import tendon_elongation
+from models.jit import kernel
+from models.signals import TendonCommand, TendonMeasurement
+from models.tendon import regressor_into, tendon_inverse_into
+from models.trajectory import sine_ramp_rows
 from models.validate import ConfigError, as_float, gain
 
 
@@ -67,6 +71,92 @@ def modal_link_gains(mass, omegas, zeta: float, filter_pole: float, k: float = 1
     ks = stiff / a1 * filter_pole / k ** 2
     return {"alpha1": float(a1), "alpha2": float((filter_pole - alpha3) / k), "alpha3": alpha3,
             "k": float(k), "Ks": np.round(ks, 6).tolist()}
+
+
+@kernel
+def psfb_sampled_eval(d, xc, q, th, f, yd0e0, lk, bias, nb, jj, ra, s2, s3, law, outs, xdot):
+    """Everything SampledPSFB computes at one instant (module docstring, (S.1)-(S.5)) from the
+    trajectory rows d = [q_d .. q_d'''], the state xc = [w, I_1, I_2, eps_0, phi_1] and the
+    measurement (q, theta, f): the signals into `outs` = (e, ef, phr, f_d, eta_f, g, omega_d, z,
+    tau, ph1_dot, yd, ydd, f0) and x_c' into xdot. law = (kf, kappa, kv, gamma1, a0, kf1kf2)."""
+    kf, kappa, kv, gamma1, a0, kf12 = law
+    e, ef, phr, f_d, eta_f, g, omega_d, z, tau, ph1_dot, yd, ydd, f0 = outs
+    n, m = q.shape[0], ra.shape[0]
+    p = yd.shape[1]
+    a1, a2, k = lk[1], lk[2], lk[4]
+    o_i1, o_i2, o_eps, o_phi = n, n + p, n + 2 * p, n + 2 * p + 2 * m
+    for i in range(n):
+        e[i] = d[0, i] - q[i]
+        ef[i] = xc[i] - k[i] * e[i]                          # (3.100)
+    regressor_into(lk[0], d[0], d[1], d[2], yd)
+    phi_hat_into(lk, xc[o_i1:o_i2], xc[o_i2:o_eps], yd0e0, yd, e, phr)
+    desired_tension_into(lk, bias, nb, d, e, ef, phr, yd, ydd, np.empty(2 * n + m), np.empty(m + 1),
+                         f_d, f0)
+    l = tendon_inverse_into(f, s2, s3, np.empty(m))           # taut-branch inverse of (5.1)
+    for r in range(m):
+        g[r] = s2[r] + 3.0 * s3[r] * l[r] * l[r]
+        eta_f[r] = f[r] - f_d[r]
+        v_link = 0.0
+        a_d = 0.0
+        jqd = 0.0
+        for i in range(n):
+            v_link += jj[r, i] * (d[1, i] + a1[i] * e[i] + a2[i] * ef[i])
+            a_d -= jj[r, i] * d[2, i]
+            jqd += jj[r, i] * d[1, i]
+        a_d = a_d / ra[r]
+        w_d = (f0[r] / g[r] - jqd) / ra[r]
+        omega_d[r] = (f0[r] - g[r] * v_link - kf[r] * eta_f[r]) / (g[r] * ra[r])     # (S.1)
+        z[r] = xc[o_eps + m + r] - omega_d[r]                  # theta'_hat = eps_02 (3.34)
+        jh = xc[o_phi + r]                                     # J, B > 0: projected estimates
+        jh = 0.0 if jh < 0.0 else jh
+        bh = xc[o_phi + m + r]
+        bh = 0.0 if bh < 0.0 else bh
+        tau[r] = (ra[r] * f[r] - kappa[r] * ra[r] * eta_f[r] + jh * a_d + bh * w_d
+                  - kv[r] * z[r])                              # (S.3)
+        ph1_dot[r] = -gamma1[r] * a_d * z[r]                   # (S.5)
+        ph1_dot[m + r] = -gamma1[m + r] * w_d * z[r]
+    for r in range(2 * m):
+        if xc[o_phi + r] <= 0.0 and ph1_dot[r] < 0.0:         # projection
+            ph1_dot[r] = 0.0
+    link_rates_into(lk, xc[:n], e, ef, yd, ydd, xdot[:n], xdot[o_i1:o_i2], xdot[o_i2:o_eps])
+    for r in range(2 * m):
+        acc = 0.0
+        for c in range(2 * m):
+            acc += a0[r, c] * xc[o_eps + c]
+        xdot[o_eps + r] = acc + kf12[r // m] * th[r % m]
+        xdot[o_phi + r] = ph1_dot[r]
+
+
+@kernel
+def psfb_sampled_step(t, xc, q, th, f, yd0e0, lk, bias, nb, jj, ra, s2, s3, law, outs, xdot, zoh, period_s, tp):
+    """One sampled period: trajectory rows, psfb_sampled_eval, then the ContinuousLaw rule
+    (w and eps_0 by their exact ZOH, every other state by the forward rectangle), in place."""
+    n, m = q.shape[0], ra.shape[0]
+    p = outs[10].shape[1]
+    d = np.empty((4, n))
+    sine_ramp_rows(t, 3, tp[0], tp[1], tp[2], tp[3], tp[4], tp[5], tp[6], d)
+    psfb_sampled_eval(d, xc, q, th, f, yd0e0, lk, bias, nb, jj, ra, s2, s3, law, outs, xdot)
+    ad_w, bd_w, ad_e, bd_e = zoh
+    e = outs[0]
+    o_eps = n + 2 * p
+    new_w = np.empty(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += ad_w[i, j] * xc[j] + bd_w[i, j] * e[j]
+        new_w[i] = acc
+    new_e = np.empty(2 * m)
+    for r in range(2 * m):
+        acc = 0.0
+        for c in range(2 * m):
+            acc += ad_e[r, c] * xc[o_eps + c]
+        for c in range(m):
+            acc += bd_e[r, c] * th[c]
+        new_e[r] = acc
+    for i in range(xc.shape[0]):
+        xc[i] = xc[i] + period_s * xdot[i]
+    xc[:n] = new_w
+    xc[o_eps:o_eps + 2 * m] = new_e
 
 
 @register("psfb")
@@ -103,34 +193,49 @@ class SampledPSFB(AdaptiveLinkLaw):
         self.declare_linear("eps0", self.a0, np.vstack([self.kf1 * np.eye(m), self.kf2 * np.eye(m)]))
         self.kv = self.kl * self.jn                       # N m s/rad
         self.last: dict[str, np.ndarray] = {}
+        self._kargs = None
 
     # ------------------------------------------------------------------ the law
+    def _kernel_args(self):
+        """Arguments of psfb_sampled_eval/step that do not change from period to period."""
+        if getattr(self, "_kargs", None) is None:
+            mdl, m, n = self.model, self.model.m, self.model.n
+            p = len(mdl.link_model.param_names)
+            law = (self.kf, self.kappa, self.kv, self.gamma1, np.ascontiguousarray(self.a0),
+                   np.array([self.kf1, self.kf2]))
+            outs = tuple(np.zeros(s) for s in (n, n, p, m, m, m, m, m, m, 2 * m, (n, p), (n, p), m))
+            lin = {name: (ad, bd) for _, ad, bd, name in self._linear}
+            zoh = tuple(np.ascontiguousarray(v) for v in (*lin["w"], *lin["eps0"]))
+            self._kargs = (self.link.kargs, mdl.bias_params(), mdl.null_vector,
+                           np.ascontiguousarray(mdl.jj, dtype=float), mdl.r_a, self.s2, self.s3, law)
+            self._outs, self._zoh, self._xdot = outs, zoh, np.zeros(self.layout.size)
+        return self._kargs
+
+    _OUT_NAMES = ("e", "ef", "phr", "f_d", "eta_f", "g", "omega_d", "z", "tau", "ph1_dot", "yd", "ydd", "f0")
+
     def evaluate(self, t, xc, meas) -> dict:
-        lk, mdl = self.link, self.model
-        m, ra, jj = mdl.m, mdl.r_a, mdl.jj
-        xs = self.layout.split(xc)
-        d, yd, ydd = self._traj(t)
-        e = d[0] - meas.q
-        ef = xs["w"] - lk.k * e
-        phr = self.phi_hat_r(e, yd, xs)
-        f_d, f0 = self.desired_tension(d[:4], e, ef, phr)
-        f = np.asarray(meas.tension, float)
-        l = tendon_elongation(f, self.s2, self.s3)      # taut-branch inverse of (5.1)
-        g = self.s2 + 3.0 * self.s3 * l * l
-        eta_f = f - f_d
-        thd_hat = xs["eps0"][m:]                          # (3.34), phi_2 = 0
-        v_link = jj @ (d[1] + lk.a1 * e + lk.a2 * ef)
-        omega_d = (f0 - g * v_link - self.kf * eta_f) / (g * ra)          # (S.1)
-        z = thd_hat - omega_d
-        a_d = -(jj @ d[2]) / ra
-        w_d = (f0 / g - jj @ d[1]) / ra
-        ph1 = np.maximum(xs["phi1"], 0.0)                # J, B > 0: projected estimates
-        tau = (ra * f - self.kappa * ra * eta_f + ph1[:m] * a_d + ph1[m:] * w_d
-               - self.kv * z)                                              # (S.3)
-        ph1_dot = -self.gamma1 * np.concatenate([a_d * z, w_d * z])        # (S.5)
-        ph1_dot = np.where((xs["phi1"] <= 0.0) & (ph1_dot < 0.0), 0.0, ph1_dot)   # projection
-        return dict(xs=xs, e=e, ef=ef, yd=yd, ydd=ydd, phr=phr, f_d=f_d, eta_f=eta_f, g=g,
-                    thd_hat=thd_hat, omega_d=omega_d, z=z, tau=tau, ph1_dot=ph1_dot)
+        """The signals of one instant (psfb_sampled_eval) as a dict of copies, and x_c'."""
+        args = self._kernel_args()
+        d = self.traj.eval(t, 3)
+        xdot = np.zeros(self.layout.size)
+        psfb_sampled_eval(d, np.ascontiguousarray(xc, dtype=float), np.asarray(meas.q, dtype=float),
+                          np.asarray(meas.theta, dtype=float), np.asarray(meas.tension, dtype=float),
+                          self.yd0e0, *args, self._outs, xdot)
+        ev = {k: v.copy() for k, v in zip(self._OUT_NAMES, self._outs)}
+        ev["xs"] = self.layout.split(np.array(xc, dtype=float))
+        ev["thd_hat"] = ev["xs"]["eps0"][self.model.m:]
+        ev["xdot"] = xdot
+        return ev
+
+    def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
+        if self.xc is None:
+            self.reset(meas)
+        args = self._kernel_args()
+        psfb_sampled_step(float(t), self.xc, np.asarray(meas.q, dtype=float),
+                          np.asarray(meas.theta, dtype=float), np.asarray(meas.tension, dtype=float),
+                          self.yd0e0, *args, self._outs, self._xdot, self._zoh, self.period_s,
+                          self.traj.params())
+        return TendonCommand(tau=self._outs[8].copy())
 
     # ------------------------------------------------------------------ ContinuousLaw
     def initial_state(self, t0, meas: TendonMeasurement) -> np.ndarray:
@@ -145,27 +250,16 @@ class SampledPSFB(AdaptiveLinkLaw):
         xs["phi1"][:] = self.phi1_0
         return x
 
-    def deriv_from(self, ev, meas) -> np.ndarray:
-        lk = self.link
-        xs = ev["xs"]
-        th = np.asarray(meas.theta, float)
-        out = self.layout.zeros()
-        o = self.layout.split(out)
-        o["w"][:], o["I1"][:], o["I2"][:] = lk.rates(xs["w"], ev["e"], ev["ef"], ev["yd"], ev["ydd"])
-        o["eps0"][:] = self.a0 @ xs["eps0"] + np.concatenate([self.kf1 * th, self.kf2 * th])
-        o["phi1"][:] = ev["ph1_dot"]
-        return out
-
     def output(self, t, xc, meas):
         return self.evaluate(t, xc, meas)["tau"]
 
     def deriv(self, t, xc, meas, u):
-        return self.deriv_from(self.evaluate(t, xc, meas), meas)
+        return self.evaluate(t, xc, meas)["xdot"]
 
     def dynamics(self, t, xc, meas):
         ev = self.evaluate(t, xc, meas)
         self.last = ev
-        return ev["tau"], self.deriv_from(ev, meas)
+        return ev["tau"], ev["xdot"]
 
     def linear_input(self, name, t, xc, meas, u):
         if name == "w":

@@ -185,14 +185,27 @@ def tendon_stiffness(l: np.ndarray, s2: np.ndarray, s3: np.ndarray) -> np.ndarra
 
 
 def tendon_elongation(f: np.ndarray, s2: np.ndarray, s3: np.ndarray) -> np.ndarray:
-    """Inverse of (5.1) on the taut branch: the l >= 0 with s2 l + s3 l^3 = f (f >= 0).
+    """Inverse of (5.1) on the taut branch: the l >= 0 with s2 l + s3 l^3 = f (f >= 0)
+    (`tendon_inverse_into`; any shape broadcast against s2, s3)."""
+    f, s2, s3 = np.broadcast_arrays(np.asarray(f, dtype=float), np.asarray(s2, dtype=float),
+                                    np.asarray(s3, dtype=float))
+    shape = f.shape
+    f, s2, s3 = (np.ascontiguousarray(v).reshape(-1) for v in (f, s2, s3))
+    return tendon_inverse_into(f, s2, s3, np.empty(f.shape[0])).reshape(shape)
 
-    Solved in closed form (Cardano; one real root because s2, s3 > 0)."""
-    f = np.maximum(np.asarray(f, dtype=float), 0.0)
-    p = s2 / s3
-    qq = -f / s3
-    disc = np.sqrt((qq / 2) ** 2 + (p / 3) ** 3)
-    return np.cbrt(-qq / 2 + disc) + np.cbrt(-qq / 2 - disc)
+
+@kernel
+def tendon_inverse_into(f, s2, s3, out):
+    """Inverse of (5.1) on the taut branch: the l >= 0 with s2 l + s3 l^3 = max(f, 0)
+    (Cardano; one real root because s2, s3 > 0). Real input only (a measured tension)."""
+    for i in range(f.shape[0]):
+        fi = f[i] if f[i] > 0.0 else 0.0
+        p = s2[i] / s3[i]
+        qq = -fi / s3[i]
+        disc = np.sqrt((qq / 2) ** 2 + (p / 3) ** 3)
+        out[i] = np.cbrt(-qq / 2 + disc) + np.cbrt(-qq / 2 - disc)
+    return out
+
 
 
 def positive_null_vector(jj_t: np.ndarray) -> np.ndarray:

@@ -1,0 +1,118 @@
+"""Kernels of the link part that the laws built on (3.10) share: the velocity-free filter
+(3.99)-(3.101), the adaptation (3.102) and the desired tension (3.10) with the smooth bias and
+the measurable part F_0 of its derivative (docs/psfb.md (D.3)).
+
+Each is written once, type-generic (float64 on the bus, complex128 for complex-step
+derivatives in `hil analyze` and the identity tests): the Python objects in
+controllers/feedforward.py and controllers/psfb.py call these, and the fused step kernels of
+the laws call them too. `lk` below is the tuple LinkFilterAdaptation.kernel_args():
+
+    (code, a1, a2, a3, k, ks_mat, gamma, phi0, pinv, lam, c)
+
+code: link-model code of models/tendon.py; a1..k, lam, c: (n,); ks_mat: (n, n); gamma, phi0:
+(p,); pinv = [J_j^T]^+ (m, n).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from controllers.base import bias_terms_into
+from models.jit import kernel
+from models.tendon import regressor_dot_into, regressor_into
+
+
+@kernel
+def phi_hat_into(lk, i1, i2, yd0e0, yd, e, out):
+    """phi_hat_r = phi_r(0) + Gamma [I_1 + Y_d^T e - Y_d(0)^T e(0) - I_2]  (3.102), last sign
+    corrected (controllers/feedforward.py docstring)."""
+    gamma, phi0 = lk[6], lk[7]
+    n, p = yd.shape
+    for j in range(p):
+        acc = i1[j] - yd0e0[j] - i2[j]
+        for i in range(n):
+            acc = acc + yd[i, j] * e[i]
+        out[j] = phi0[j] + gamma[j] * acc
+    return out
+
+
+@kernel
+def link_tension_into(lk, e, ef, yd, phr, tmp, out):
+    """(3.10) without the bias: [J_j^T]^+ (-Y_d phi_hat + K_s (k e_f - e)) into out (m).
+    tmp: (n) scratch of the output dtype."""
+    k, ks, pinv = lk[4], lk[5], lk[8]
+    n, p = yd.shape
+    m = pinv.shape[0]
+    for i in range(n):
+        acc = 0.0 * out[0]
+        for j in range(p):
+            acc = acc - yd[i, j] * phr[j]
+        for j in range(n):
+            acc = acc + ks[i, j] * (k[j] * ef[j] - e[j])
+        tmp[i] = acc
+    for r in range(m):
+        acc = 0.0 * out[0]
+        for i in range(n):
+            acc = acc + pinv[r, i] * tmp[i]
+        out[r] = acc
+    return out
+
+
+@kernel
+def link_rates_into(lk, w, e, ef, yd, ydd, wdot, i1dot, i2dot):
+    """w' = -lam w + c e (3.101), I_1' = Y_d^T (a1 e + a2 e_f), I_2' = Y_d'^T e (docs/psfb.md (D.1))."""
+    a1, a2, lam, c = lk[1], lk[2], lk[9], lk[10]
+    n, p = yd.shape
+    for i in range(n):
+        wdot[i] = -lam[i] * w[i] + c[i] * e[i]
+    for j in range(p):
+        acc1 = 0.0 * i1dot[0]
+        acc2 = 0.0 * i2dot[0]
+        for i in range(n):
+            acc1 = acc1 + yd[i, j] * (a1[i] * e[i] + a2[i] * ef[i])
+            acc2 = acc2 + ydd[i, j] * e[i]
+        i1dot[j] = acc1
+        i2dot[j] = acc2
+
+
+@kernel
+def desired_tension_into(lk, bias, nb, d, e, ef, phr, yd, ydd, tmp, s, fd_out, f0_out):
+    """f_d of (3.10) with the smooth null-space bias, and F_0, the part of f_d' that is known
+    (f_d' = F_0 + F_1 eta, docs/psfb.md (D.3)); d = rows [q_d, q_d', q_d'', q_d'''].
+    Y_d, Y_d' are written into yd, ydd; tmp: (2n + m) scratch; s: (m + 1) softmax weights.
+    Returns lambda."""
+    code, a1, a2, a3, k, ks, pinv = lk[0], lk[1], lk[2], lk[3], lk[4], lk[5], lk[8]
+    n, p = yd.shape
+    m = pinv.shape[0]
+    regressor_into(code, d[0], d[1], d[2], yd)
+    regressor_dot_into(code, d[0], d[1], d[2], d[3], ydd)
+    a = tmp[2 * n:2 * n + m]
+    link_tension_into(lk, e, ef, yd, phr, tmp[:n], a)
+    # a' along the known directions e' -> -a1 e - a2 e_f, e_f' -> -a3 e_f + a2 e
+    v = tmp[n:2 * n]
+    for i in range(n):
+        acc = 0.0 * fd_out[0]
+        for j in range(p):
+            acc = acc - ydd[i, j] * phr[j]
+        for j in range(n):
+            acc = acc + ks[i, j] * (k[j] * (-a3[j] * ef[j] + a2[j] * e[j]) - (-a1[j] * e[j] - a2[j] * ef[j]))
+        v[i] = acc
+    for r in range(m):
+        acc = 0.0 * fd_out[0]
+        for i in range(n):
+            acc = acc + pinv[r, i] * v[i]
+        f0_out[r] = acc
+    lam = bias_terms_into(bias, nb, a, s)
+    gdot = 0.0 * fd_out[0]                          # bias_gradient(a) @ a_dot0 = -s[1:]/nb . a0
+    for r in range(m):
+        gdot = gdot - s[r + 1] / nb[r] * f0_out[r]
+    for r in range(m):
+        fd_out[r] = a[r] + lam * nb[r]
+        f0_out[r] = f0_out[r] + nb[r] * gdot
+    return lam
+
+
+def promote(*arrays):
+    """The arrays as contiguous float64, or all complex128 if any is complex."""
+    cplx = any(np.iscomplexobj(a) for a in arrays)
+    dt = np.complex128 if cplx else np.float64
+    return dt, [np.ascontiguousarray(a, dtype=dt) for a in arrays]
