@@ -13,9 +13,18 @@ controller period's codec work), so `Profile2Crc` takes the library's own single
 results as a 256-entry table once and steps through a frame a byte per lookup; it checks
 itself against cantools' `compute_profile2_crc` on load and falls back to it on any
 mismatch (tests/test_codecs.py holds the two equal on random payloads of every message).
+
+The codecs themselves are compiled (drivers/codec_kernels.py, issue 16): each DBC's layout
+becomes flat int arrays once per process, numba kernels pack/unpack, compute the CRC with
+the same table and classify frames on preallocated arrays. Every message's compiled codec is
+checked against cantools on load; a message that differs (or that the kernels cannot do)
+keeps the cantools path, with one warning line. `MessageCodec.encode/decode` and
+`FrameClassifier.classify` keep their dict/`Decoded` interface (tools, tests, replay);
+the nodes use the array calls (`encode_into`, `classify_frame`).
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
@@ -24,7 +33,11 @@ from pathlib import Path
 import can
 import cantools
 import crccheck
+import numpy as np
 from cantools.autosar.end_to_end import compute_profile2_crc
+
+from drivers import codec_kernels as ck
+from models.jit import register_warmup
 
 
 class Profile2Crc:
@@ -65,6 +78,40 @@ def load_database(name: str) -> cantools.database.can.Database:
     return cantools.database.load_file(str(dbc_path(name)), strict=True)
 
 
+def _data_id(msg) -> int | None:
+    attr = msg.dbc.attributes.get("E2EDataId") if msg.dbc else None
+    return int(attr.value) if attr is not None else None
+
+
+class CompiledDbc:
+    """The arrays of one DBC (drivers/codec_kernels.py) and, per message, whether its
+    compiled codec equals cantools (checked here, once per process)."""
+
+    def __init__(self, name: str, db):
+        self.name = name
+        self.messages = list(db.messages)
+        ids = [_data_id(m) for m in self.messages]
+        crc = PROFILE2_CRC
+        self.lay, self.flt, self.glob, self.maxsig = ck.build_layout(self.messages, ids, crc.init, crc.xorout,
+                                                                     crc.table)
+        self.compiled = []
+        bad = []
+        for mi, m in enumerate(self.messages):
+            why = ck.check_against_cantools(mi, m, ids[mi], self.lay, self.glob, self.maxsig) if crc.fast \
+                else "the CRC table differs from cantools"
+            self.compiled.append(why is None)
+            if why is not None:
+                bad.append(f"{m.name} ({why})")
+        if bad:
+            print(f"warning: {name}.dbc: compiled codec differs from cantools, cantools used for "
+                  + "; ".join(bad), file=sys.stderr)
+
+
+@lru_cache(maxsize=None)
+def compiled_dbc(name: str) -> CompiledDbc:
+    return CompiledDbc(name, load_database(name))
+
+
 @dataclass
 class Decoded:
     """A decoded frame: status is 'ok', 'crc' (E2E CRC mismatch) or 'dlc' (wrong length)."""
@@ -78,20 +125,27 @@ class Decoded:
 class MessageCodec:
     """Encode/decode one DBC message as raw integer signal values with its E2E header."""
 
-    def __init__(self, msg: cantools.database.can.Message):
+    def __init__(self, msg: cantools.database.can.Message, cdb: CompiledDbc | None = None, mi: int = -1):
         self.msg = msg
         self.name = msg.name
         self.frame_id = msg.frame_id
         self.length = msg.length
         self.cycle_time_ms = msg.cycle_time or 0
-        attr = msg.dbc.attributes.get("E2EDataId") if msg.dbc else None
-        self.data_id = int(attr.value) if attr is not None else None
+        self.data_id = _data_id(msg)
         self.signal_names = [s.name for s in msg.signals]
+        self.signal_index = {s: i for i, s in enumerate(self.signal_names)}
         self.payload_signals = [s for s in self.signal_names if s not in ("CRC", "Counter")]
         self.e2e = self.data_id is not None and "CRC" in self.signal_names
         self._zero = {s: 0 for s in self.signal_names}
+        self.mi = mi
+        self.cdb = cdb
+        self.compiled = cdb is not None and cdb.compiled[mi]
+        if cdb is not None:
+            self.lay, self.glob = cdb.lay, cdb.glob
+        self.raw = np.zeros(max(1, cdb.maxsig if cdb is not None else len(self.signal_names)), dtype=np.int64)
+        self._out = np.zeros(8, dtype=np.uint8)
 
-    def encode(self, values: dict, counter: int = 0) -> bytes:
+    def _encode_cantools(self, values: dict, counter: int) -> bytes:
         full = dict(self._zero)
         full.update(values)
         if "Counter" in full:
@@ -101,12 +155,35 @@ class MessageCodec:
             data[0] = PROFILE2_CRC(data, self.data_id)
         return bytes(data)
 
+    def encode(self, values: dict, counter: int = 0) -> bytes:
+        if not self.compiled:
+            return self._encode_cantools(values, counter)
+        raw = np.zeros_like(self.raw)
+        idx = self.signal_index
+        for k, v in values.items():
+            raw[idx[k]] = v
+        return self.encode_raw(raw, counter)
+
+    def encode_raw(self, raw: np.ndarray, counter: int) -> bytes:
+        """Payload from raw values in signal order (self.signal_names; CRC and Counter filled in)."""
+        if not self.compiled:
+            return self._encode_cantools({n: int(raw[i]) for i, n in enumerate(self.signal_names)}, counter)
+        out = self._out
+        if ck.pack(self.mi, raw, counter, out, self.lay, self.glob) != 0:
+            return self._encode_cantools({n: int(raw[i]) for i, n in enumerate(self.signal_names)}, counter)
+        return out[:self.length].tobytes()
+
     def decode(self, data: bytes) -> Decoded:
         if len(data) != self.length:
             return Decoded(self.name, "dlc", -1, {})
         if self.e2e and data[0] != PROFILE2_CRC(data, self.data_id):
             return Decoded(self.name, "crc", data[1] & 0xF, {})
-        vals = self.msg.decode(data, decode_choices=False, scaling=False)
+        if self.compiled:
+            vals = np.zeros_like(self.raw)
+            ck.unpack(self.mi, bytes(data), vals, self.lay)
+            vals = {n: int(vals[i]) for i, n in enumerate(self.signal_names)}
+        else:
+            vals = self.msg.decode(data, decode_choices=False, scaling=False)
         return Decoded(self.name, "ok", int(vals.get("Counter", 0)), vals)
 
 
@@ -115,8 +192,10 @@ class FrameSet:
 
     def __init__(self, dbc_name: str):
         self.db = load_database(dbc_name)
-        self.by_name = {m.name: MessageCodec(m) for m in self.db.messages}
+        self.cdb = compiled_dbc(dbc_name)
+        self.by_name = {m.name: MessageCodec(m, self.cdb, mi) for mi, m in enumerate(self.cdb.messages)}
         self.by_id = {c.frame_id: c for c in self.by_name.values()}
+        self.by_index = list(self.by_name.values())
 
     def ids_sent_by(self, node: str) -> set[int]:
         """Arbitration ids the DBC lists as sent by `node` (its own frames)."""
@@ -131,6 +210,11 @@ class FrameSet:
         return can.Message(arbitration_id=codec.frame_id, is_extended_id=False,
                            data=codec.encode(values, counter), channel=channel)
 
+    def message_raw(self, codec: MessageCodec, raw: np.ndarray, counter: int, channel: str | None = None) -> can.Message:
+        """A frame from raw values in signal order (the nodes' path: no dict)."""
+        return can.Message(arbitration_id=codec.frame_id, is_extended_id=False,
+                           data=codec.encode_raw(raw, counter), channel=channel)
+
     def decode(self, arbitration_id: int, data: bytes) -> Decoded | None:
         """None for an id the DBC does not define."""
         codec = self.by_id.get(arbitration_id)
@@ -139,36 +223,74 @@ class FrameSet:
         return codec.decode(data)
 
 
+_STATUS = ("ok", "crc", "dlc")
+
+
 class SetAssembler:
     """Collects the sensor frames of one period: a set is complete when every message of
     `needed` arrived with the same alive counter. A new counter value discards an
     incomplete set (counted in `incomplete_sets`); frames whose E2E CRC or length is wrong
-    are counted by status and ignored; other messages are not looked at."""
+    are counted by status and ignored; other messages are not looked at.
 
-    def __init__(self, needed):
-        self.needed = set(needed)
-        self.pending: dict[str, dict] = {}
-        self.pending_counter: int | None = None
-        self.counts = {"ok": 0, "crc": 0, "dlc": 0, "incomplete_sets": 0}
+    Nodes: `feed_ok(slot, counter)` for an ok frame of needed message `slot` whose values
+    are the classifier's last accepted ones (`bind`), `count(status)` for crc/dlc frames;
+    on a complete set the rig kind reads `self.vals[mi]` (raw values, signal order).
+    `collect(name, status, counter, values)` does the same from dicts (tools, tests)."""
 
-    def collect(self, name: str, status: str, counter: int, values: dict) -> dict | None:
-        """The raw values {message: signals} of a complete set, else None."""
-        if name not in self.needed:
-            return None
-        if status != "ok":
-            self.counts[status] = self.counts.get(status, 0) + 1
-            return None
-        self.counts["ok"] += 1
-        if self.pending_counter is not None and counter != self.pending_counter:
-            self.counts["incomplete_sets"] += 1
-            self.pending = {}
+    def __init__(self, needed, frames: FrameSet | None = None):
+        self.needed = list(needed)
+        self.frames = frames
+        self.slot = {name: i for i, name in enumerate(self.needed)}
+        self.full = (1 << len(self.needed)) - 1
+        self.mask = 0
+        self.pending_counter = -1
+        self._counts = [0, 0, 0, 0]          # ok, crc, dlc, incomplete_sets
+        if frames is not None:
+            self.mi = [frames[n].mi for n in self.needed]
+            self.vals = np.zeros((len(frames.by_index), frames.cdb.maxsig), dtype=np.int64)
+
+    def bind(self, classifier: "FrameClassifier") -> None:
+        """Read the values of a complete set from the classifier's last accepted frames."""
+        self.vals = classifier.last_values
+
+    @property
+    def counts(self) -> dict:
+        c = self._counts
+        return {"ok": c[0], "crc": c[1], "dlc": c[2], "incomplete_sets": c[3]}
+
+    @property
+    def pending(self) -> dict:
+        return {n: True for i, n in enumerate(self.needed) if self.mask >> i & 1}
+
+    def count(self, status: int) -> None:
+        self._counts[status] += 1
+
+    def feed_ok(self, slot: int, counter: int) -> bool:
+        """An ok frame of needed message `slot`; True when it completed the set."""
+        self._counts[0] += 1
+        if self.pending_counter >= 0 and counter != self.pending_counter:
+            self._counts[3] += 1
+            self.mask = 0
         self.pending_counter = counter
-        self.pending[name] = values
-        if len(self.pending) < len(self.needed):
-            return None
-        vals = self.pending
-        self.pending, self.pending_counter = {}, None
-        return vals
+        self.mask |= 1 << slot
+        if self.mask != self.full:
+            return False
+        self.mask, self.pending_counter = 0, -1
+        return True
+
+    def collect(self, name: str, status: str, counter: int, values: dict) -> bool:
+        """True when the set is complete (its raw values then in self.vals)."""
+        slot = self.slot.get(name)
+        if slot is None:
+            return False
+        if status != "ok":
+            self._counts[_STATUS.index(status)] += 1
+            return False
+        codec = self.frames[name]
+        row = self.vals[codec.mi]
+        for sig, v in values.items():
+            row[codec.signal_index[sig]] = v
+        return self.feed_ok(slot, counter)
 
 
 FRAME_CLASSES = ("ok", "crc", "dlc", "unknown_id", "repeated", "out_of_range", "implausible")
@@ -189,71 +311,101 @@ class FrameClassifier:
     `lost` adds (counter gap - 1) whenever a frame with a valid CRC skips counters of its
     message: frames never received (or received with a broken CRC).
     Only ok frames are passed on; the last accepted frame stays the reference, so a glitch
-    is rejected and the next good frame accepted."""
+    is rejected and the next good frame accepted.
+
+    The rules run in one kernel (drivers/codec_kernels.py classify) on this object's state
+    arrays: `classify_frame(id, data) -> (class code, message index)` is the nodes' call
+    (values in `values[mi]`), `classify` the dict/Decoded one."""
 
     def __init__(self, frames: FrameSet, step_limits: dict | None = None, ignore: set[int] = frozenset()):
         self.frames = frames
         self.step_limits = dict(step_limits or {})          # (msg, sig) -> (max_delta_raw, wrap_bits|None)
         self.ignore = set(ignore)
-        self.counts = {c: 0 for c in FRAME_CLASSES}
-        self.lost = 0
-        self.by_message: dict[str, dict] = {}
-        self._last: dict[str, Decoded] = {}        # last accepted (ok) frame per message
-        self._seen: dict[str, int] = {}            # last alive counter with a valid CRC per message
-        self._ranges = {}
-        for name, codec in frames.by_name.items():
-            self._ranges[name] = [(s.name, s.scale, s.offset, s.minimum, s.maximum) for s in codec.msg.signals
-                                  if s.name not in ("CRC", "Counter") and s.minimum is not None
-                                  and s.maximum is not None]
+        cdb = frames.cdb
+        self.lay, self.flt, self.glob = cdb.lay, cdb.flt, cdb.glob
+        ms = cdb.maxsig
+        self.st = np.zeros((len(frames.by_index), ck.st_width(ms)), dtype=np.int64)
+        self.st[:, ck.ST_SEEN] = -1
+        self.st[:, ck.ST_VALS + 2 * ms:ck.ST_VALS + 3 * ms] = -1          # no step limit
+        for (msg, sig), (limit, wrap) in self.step_limits.items():
+            c = frames[msg]
+            self.st[c.mi, ck.ST_VALS + 2 * ms + c.signal_index[sig]] = int(limit)
+            self.st[c.mi, ck.ST_VALS + 3 * ms + c.signal_index[sig]] = int(wrap or 0)
+        self.cnt = np.zeros(8, dtype=np.int64)
+        self.values = self.st[:, ck.ST_VALS:ck.ST_VALS + ms]
+        self.last_values = self.st[:, ck.ST_VALS + ms:ck.ST_VALS + 2 * ms]
+        self.index = {fid: c.mi for fid, c in frames.by_id.items() if fid not in self.ignore}
+        self._fallback = [c for c in frames.by_index if not c.compiled]
+        for c in self._fallback:
+            self.st[c.mi, ck.ST_PRE] = 1
+        self._first: list[tuple[int, int]] = []            # (message, class) in order of first occurrence
+
+    @property
+    def counts(self) -> dict:
+        return {c: int(self.cnt[i]) for i, c in enumerate(FRAME_CLASSES)}
+
+    @property
+    def lost(self) -> int:
+        return int(self.cnt[7])
 
     @property
     def errors(self) -> int:
-        return sum(v for k, v in self.counts.items() if k != "ok")
+        return int(self.cnt[1:7].sum())
 
-    def _count(self, name: str | None, cls: str) -> str:
-        self.counts[cls] += 1
-        if name is not None:
-            d = self.by_message.setdefault(name, {})
-            d[cls] = d.get(cls, 0) + 1
-        return cls
+    @property
+    def by_message(self) -> dict:
+        out: dict[str, dict] = {}
+        names = self.frames.by_index
+        for mi, cls in self._first:
+            out.setdefault(names[mi].name, {})[FRAME_CLASSES[cls]] = int(self.st[mi, ck.ST_COUNTS + cls])
+        return out
+
+    def classify_frame(self, arbitration_id: int, data) -> tuple[int, int]:
+        """(class code, message index or -1) of one frame; data: the Message's bytearray or bytes."""
+        mi = self.index.get(arbitration_id, -1)
+        if mi < 0:
+            self.cnt[ck.C_UNKNOWN] += 1
+            return ck.C_UNKNOWN, -1
+        if self._fallback and self.st[mi, ck.ST_PRE] and len(data) == self.frames.by_index[mi].length:
+            codec = self.frames.by_index[mi]
+            vals = codec.msg.decode(bytes(data), decode_choices=False, scaling=False)
+            for i, n in enumerate(codec.signal_names):
+                self.values[mi, i] = int(vals[n])
+        cls = ck.classify(mi, data, self.lay, self.flt, self.glob, self.st, self.cnt)
+        if cls >= ck.FIRST:
+            cls -= ck.FIRST
+            self._first.append((mi, cls))
+        return cls, mi
+
+    def decoded(self, cls: int, mi: int, data) -> Decoded | None:
+        if mi < 0:
+            return None
+        codec = self.frames.by_index[mi]
+        if cls == ck.C_DLC:
+            return Decoded(codec.name, "dlc", -1, {})
+        if cls == ck.C_CRC:
+            return Decoded(codec.name, "crc", data[1] & 0xF, {})
+        vals = {n: int(self.values[mi, i]) for i, n in enumerate(codec.signal_names)}
+        return Decoded(codec.name, "ok", int(vals.get("Counter", 0)), vals)
 
     def classify(self, arbitration_id: int, data: bytes) -> tuple[str, Decoded | None]:
-        if arbitration_id in self.ignore:
-            return self._count(None, "unknown_id"), None
-        dec = self.frames.decode(arbitration_id, data)
-        if dec is None:
-            return self._count(None, "unknown_id"), None
-        if dec.status != "ok":
-            return self._count(dec.name, dec.status), dec
-        codec = self.frames.by_name[dec.name]
-        last = self._last.get(dec.name)
-        has_counter = "Counter" in codec.signal_names
-        if has_counter:
-            seen = self._seen.get(dec.name)
-            self._seen[dec.name] = dec.counter
-            if seen is not None:
-                if dec.counter == seen:
-                    return self._count(dec.name, "repeated"), dec
-                self.lost += ((dec.counter - seen) & 0xF) - 1
-        for sig, scale, offset, lo, hi in self._ranges[dec.name]:
-            phys = dec.values[sig] * scale + offset
-            if phys < lo - 1e-9 * max(1.0, abs(lo)) or phys > hi + 1e-9 * max(1.0, abs(hi)):
-                return self._count(dec.name, "out_of_range"), dec
-        if last is not None:
-            periods = ((dec.counter - last.counter) & 0xF) or 16 if has_counter else 1
-            for (msg, sig), (limit, wrap) in self.step_limits.items():
-                if msg != dec.name:
-                    continue
-                limit = limit * periods           # frames lost in between: the signal had longer to move
-                step = dec.values[sig] - last.values[sig]
-                if wrap:
-                    half = 1 << (wrap - 1)
-                    step = ((step + half) % (1 << wrap)) - half
-                if abs(step) > limit:
-                    return self._count(dec.name, "implausible"), dec
-        self._last[dec.name] = dec
-        return self._count(dec.name, "ok"), dec
+        cls, mi = self.classify_frame(arbitration_id, bytes(data))
+        return FRAME_CLASSES[cls], self.decoded(cls, mi, data)
 
     def summary(self) -> dict:
-        return {"classes": dict(self.counts), "lost_frames": int(self.lost),
+        return {"classes": self.counts, "lost_frames": self.lost,
                 "by_message": {k: dict(v) for k, v in sorted(self.by_message.items())}}
+
+
+def _warm_up() -> None:
+    """Compile (or load) the codec kernels for both argument kinds the nodes pass."""
+    fs = FrameSet("tendon_rig")
+    c = fs["RIG_EncoderA"]
+    data = c.encode({"LinkCount_1": 3}, 1)
+    cl = FrameClassifier(fs)
+    cl.classify_frame(c.frame_id, data)
+    cl.classify_frame(c.frame_id, bytearray(data))
+    c.decode(data)
+
+
+register_warmup("frame codecs", _warm_up)

@@ -114,6 +114,11 @@ class MaglevCodec:
     def command_codes(self, decoded_by_msg: dict) -> list[int]:
         return [int(decoded_by_msg["CTRL_CoilVoltage"]["Voltage"])]
 
+    def command_codes_into(self, vals, out) -> None:
+        """The voltage code from raw values by message index (a classifier's rows)."""
+        c = self.frames["CTRL_CoilVoltage"]
+        out[0] = vals[c.mi, c.signal_index["Voltage"]]
+
     # ---------------------------------------------------------------- controller side
     def encode_command(self, counter: int, volts: float) -> tuple[list[can.Message], int, bool]:
         """(frames, code sent, clamped at the supply)."""
@@ -125,13 +130,20 @@ class MaglevSensorAssembler(SetAssembler):
     """The two sensor frames of a period -> (counter, z [m], i_c [A], gap_range, i_saturated)."""
 
     def __init__(self, codec: MaglevCodec):
-        super().__init__(codec.layout.sensor_messages)
+        super().__init__(codec.layout.sensor_messages, codec.frames)
         self.codec = codec
+        g, c = codec.frames["RIG_GapSensor"], codec.frames["RIG_CoilCurrent"]
+        self._cols = (g.mi, g.signal_index["Gap"], g.signal_index["GapRange"],
+                      c.mi, c.signal_index["Current"], c.signal_index["Saturated"])
+
+    def values(self) -> tuple:
+        """(z, i_c, gap_range, i_saturated) of the complete set in self.vals."""
+        gm, gcol, rcol, cm, ccol, scol = self._cols
+        v = self.vals
+        z = self.codec.gap.to_metres(int(v[gm, gcol])) + self.codec.l_pm
+        return z, self.codec.current.to_amps(int(v[cm, ccol])), int(v[gm, rcol]), bool(v[cm, scol])
 
     def feed(self, name: str, status: str, counter: int, values: dict):
-        vals = self.collect(name, status, counter, values)
-        if vals is None:
+        if not self.collect(name, status, counter, values):
             return None
-        g, c = vals["RIG_GapSensor"], vals["RIG_CoilCurrent"]
-        z = self.codec.gap.to_metres(g["Gap"]) + self.codec.l_pm
-        return counter, z, self.codec.current.to_amps(c["Current"]), int(g["GapRange"]), bool(c["Saturated"])
+        return (counter,) + self.values()

@@ -8,11 +8,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import math
+
 import can
 import numpy as np
 
 from drivers.channels import Amplifier, Encoder, EncoderUnwrapper, LoadCell
+from drivers import codec_kernels as ck
 from drivers.frames import FrameSet, SetAssembler
+from models.jit import kernel, register_warmup
 
 DBC_NAME = "tendon_rig"
 MAX_LINKS = 2
@@ -59,11 +63,112 @@ class Layout:
         self.command_messages = sorted({msg for msg, _ in self.commands})
 
 
+
+TWO_PI = 2.0 * math.pi
+
+
 def _group(pairs, values) -> dict[str, dict]:
     out: dict[str, dict] = {}
     for (msg, sig), v in zip(pairs, values):
         out.setdefault(msg, {})[sig] = int(v)
     return out
+
+
+@kernel
+def _wrap(v, bits):
+    half = np.int64(1) << (bits - 1)
+    return ((v + half) & ((np.int64(1) << bits) - 1)) - half
+
+
+@kernel
+def sensor_codes(q, th, ten, fpar, codes):
+    """Rig side: link and motor counts (drivers/channels.py Encoder.counts, 32-bit counter)
+    and load-cell codes (LoadCell.code) into codes[0:n+2m]; fpar = [cpr, gain_1..m,
+    zero_1..m, code_max]. False for a non-finite input (the Python codecs raise there)."""
+    n, m = q.shape[0], th.shape[0]
+    cpr = fpar[0]
+    for i in range(n + m):
+        a = q[i] if i < n else th[i - n]
+        x = np.floor(a * cpr / TWO_PI)
+        if not np.isfinite(x):
+            return False
+        codes[i] = _wrap(np.int64(x), 32)
+    cmax = fpar[1 + 2 * m]
+    for i in range(m):
+        x = np.rint(fpar[1 + m + i] + ten[i] / fpar[1 + i])
+        if not np.isfinite(x):
+            return False
+        c = min(max(x, 0.0), cmax)
+        codes[n + m + i] = np.int64(c)
+    return True
+
+
+@kernel
+def pack_channels(codes, wire_bits, n_wire, chan, raw, msgs, counter, out, lay, glob):
+    """codes[c] (the first n_wire of them wrapped to wire_bits) into raw[chan[c, 0], chan[c, 1]],
+    then every message msgs[j] packed into out[j] (alive counter `counter`). Returns 0 or
+    the pack error of the first message that failed."""
+    for c in range(codes.shape[0]):
+        v = codes[c]
+        if c < n_wire:
+            v = _wrap(v, wire_bits)
+        raw[chan[c, 0], chan[c, 1]] = v
+    for j in range(msgs.shape[0]):
+        r = ck.pack(msgs[j], raw[j], counter, out[j], lay, glob)
+        if r != 0:
+            return r
+    return 0
+
+
+@kernel
+def sensor_values(vals, chan, unw, wire_bits, fpar, q, th, ten, sat):
+    """Controller side, a complete sensor set: raw values vals[mi, sig] of each channel ->
+    unwrapped multi-turn counts (EncoderUnwrapper, state unw[i] = has_last, last_wire,
+    count) -> rad (Encoder.to_rad), load-cell codes -> N and saturation (LoadCell.to_newton)."""
+    n, m = q.shape[0], th.shape[0]
+    cpr = fpar[0]
+    for i in range(n + m):
+        w = vals[chan[i, 0], chan[i, 1]]
+        if unw[i, 0] == 0:
+            unw[i, 2] = w
+            unw[i, 0] = 1
+        else:
+            unw[i, 2] += _wrap(w - unw[i, 1], wire_bits)
+        unw[i, 1] = w
+        r = (unw[i, 2] + 0.5) * TWO_PI / cpr
+        if i < n:
+            q[i] = r
+        else:
+            th[i - n] = r
+    cmax = fpar[1 + 2 * m]
+    for i in range(m):
+        code = vals[chan[n + m + i, 0], chan[n + m + i, 1]]
+        ten[i] = fpar[1 + i] * (code - fpar[1 + m + i])
+        sat[i] = code <= 0 or code >= cmax
+
+
+@kernel
+def command_codes_kernel(tau_req, apar, currents, codes, tau_out, clamp_counts):
+    """Controller side: torque -> current set-point (Amplifier.current_for_torque, clamp
+    counted) -> code (Amplifier.code) and the torque the amplifier will produce for that
+    code (Amplifier.current * kt); apar = [kt, i_max, lsb]."""
+    kt, imax, lsb = apar[0], apar[1], apar[2]
+    lim = np.rint(imax / lsb)
+    for i in range(tau_req.shape[0]):
+        cur = tau_req[i] / kt
+        if not np.isfinite(cur):
+            cur = 0.0
+            clamp_counts[i] += 1
+        elif abs(cur) > imax:
+            cur = imax if cur > 0 else -imax
+            clamp_counts[i] += 1
+        currents[i] = cur
+        c = min(max(np.rint(cur / lsb), -lim), lim)
+        codes[i] = np.int64(c)
+        a = codes[i] * lsb
+        if abs(a) > imax:
+            a = imax if a > 0 else -imax
+        tau_out[i] = a * kt
 
 
 class TendonRigCodec:
@@ -77,10 +182,40 @@ class TendonRigCodec:
         self.cells = cells
         self.amp = amplifier
         self.channel = channel
+        lay, fs = self.layout, self.frames
+        ms = fs.cdb.maxsig
+        self.fpar = np.array([float(encoder.cpr)] + [float(c.gain_n_per_code) for c in cells]
+                             + [float(c.zero_code) for c in cells] + [float(cells[0].code_max if cells else 8191)])
+        self.uniform_cells = len({c.code_max for c in cells}) <= 1
+        self.apar = np.array([amplifier.kt_nm_per_a, amplifier.i_max_a, amplifier.lsb_a])
+
+        def chans(pairs, msgs):
+            return [(msgs.index(msg), fs[msg].signal_index[sig]) for msg, sig in pairs]
+        # rig side: the sensor messages in layout order, raw rows per message
+        self.sensor_codecs = [fs[name] for name in lay.sensor_messages]
+        self.sensor_mi = np.array([c.mi for c in self.sensor_codecs], dtype=np.int64)
+        self.sensor_chan = np.array(chans(lay.links + lay.motors + lay.cells, lay.sensor_messages), dtype=np.int64)
+        self.sensor_raw = np.zeros((len(self.sensor_codecs), ms), dtype=np.int64)
+        self.sensor_out = np.zeros((len(self.sensor_codecs), 8), dtype=np.uint8)
+        self.sensor_codes = np.zeros(n + 2 * m, dtype=np.int64)
+        # controller side: raw values by message index of the whole DBC
+        self.value_chan = np.array([(fs[msg].mi, fs[msg].signal_index[sig])
+                                    for msg, sig in lay.links + lay.motors + lay.cells], dtype=np.int64)
+        self.command_codecs = [fs[name] for name in lay.command_messages]
+        self.command_mi = np.array([c.mi for c in self.command_codecs], dtype=np.int64)
+        self.command_chan = np.array(chans(lay.commands, lay.command_messages), dtype=np.int64)
+        self.command_raw = np.zeros((len(self.command_codecs), ms), dtype=np.int64)
+        self.command_out = np.zeros((len(self.command_codecs), 8), dtype=np.uint8)
+        self.compiled = all(c.compiled for c in self.sensor_codecs + self.command_codecs) and self.uniform_cells
 
     # ---------------------------------------------------------------- messages
     def message(self, name: str, values: dict, counter: int) -> can.Message:
         return self.frames.message(name, values, counter, self.channel)
+
+    def _messages(self, codecs, out) -> list[can.Message]:
+        ch = self.channel
+        return [can.Message(arbitration_id=c.frame_id, is_extended_id=False, data=out[j, :c.length].tobytes(),
+                            channel=ch) for j, c in enumerate(codecs)]
 
     # ---------------------------------------------------------------- rig side
     def encode_sensors(self, counter: int, link_counts, motor_counts, cell_codes) -> list[can.Message]:
@@ -93,9 +228,32 @@ class TendonRigCodec:
             groups.setdefault(k, {}).update(v)
         return [self.message(name, groups[name], counter) for name in lay.sensor_messages]
 
+    def sensor_messages(self, counter: int, q, theta, tension) -> list[can.Message]:
+        """The period's sensor frames straight from link/motor angles [rad] and cell tensions [N]:
+        counts, codes, pack and CRC in two kernels (the same frames as encode_sensors of
+        Encoder.counts / LoadCell.code)."""
+        codes = self.sensor_codes
+        if not self.compiled or not sensor_codes(q, theta, tension, self.fpar, codes):
+            enc = self.encoder
+            return self.encode_sensors(counter, [enc.counts(v) for v in q], [enc.counts(v) for v in theta],
+                                       [c.code(v) for c, v in zip(self.cells, tension)])
+        if pack_channels(codes, self.encoder.wire_bits, self.layout.n + self.layout.m, self.sensor_chan,
+                         self.sensor_raw, self.sensor_mi, counter, self.sensor_out,
+                         self.frames.cdb.lay, self.frames.cdb.glob) != 0:
+            n = self.layout.n
+            return self.encode_sensors(counter, codes[:n].tolist(), codes[n:n + self.layout.m].tolist(),
+                                       codes[n + self.layout.m:].tolist())
+        return self._messages(self.sensor_codecs, self.sensor_out)
+
     def command_codes(self, decoded_by_msg: dict) -> list[int]:
         """Current codes for motors 1..m from decoded command messages {name: values}."""
         return [int(decoded_by_msg[msg][sig]) for msg, sig in self.layout.commands]
+
+    def command_codes_into(self, vals: np.ndarray, out: np.ndarray) -> None:
+        """Current codes for motors 1..m from raw values by message index (a classifier's rows)."""
+        for i, (msg, sig) in enumerate(self.layout.commands):
+            c = self.frames[msg]
+            out[i] = vals[c.mi, c.signal_index[sig]]
 
     # ---------------------------------------------------------------- controller side
     def encode_command(self, counter: int, currents_a) -> list[can.Message]:
@@ -103,28 +261,51 @@ class TendonRigCodec:
         groups = _group(self.layout.commands, codes)
         return [self.message(name, groups[name], counter) for name in self.layout.command_messages]
 
+    def command_messages(self, counter: int, codes: np.ndarray) -> list[can.Message]:
+        """Command frames from set-point codes (command_codes_kernel), no dicts."""
+        if not self.compiled or pack_channels(codes, 0, 0, self.command_chan, self.command_raw, self.command_mi,
+                                              counter, self.command_out, self.frames.cdb.lay,
+                                              self.frames.cdb.glob) != 0:
+            groups = _group(self.layout.commands, codes)
+            return [self.message(name, groups[name], counter) for name in self.layout.command_messages]
+        return self._messages(self.command_codecs, self.command_out)
+
 
 class SensorAssembler(SetAssembler):
     """Collects the sensor frames of one period (drivers/frames.py `SetAssembler`) and
     turns a complete set into link/motor angles, tensions and saturation flags."""
 
     def __init__(self, codec: TendonRigCodec):
-        super().__init__(codec.layout.sensor_messages)
+        super().__init__(codec.layout.sensor_messages, codec.frames)
         self.codec = codec
         self.lay = codec.layout
-        self.link_unwrap = [EncoderUnwrapper(codec.encoder.wire_bits) for _ in range(self.lay.n)]
-        self.motor_unwrap = [EncoderUnwrapper(codec.encoder.wire_bits) for _ in range(self.lay.m)]
+        self.unw = np.zeros((self.lay.n + self.lay.m, 3), dtype=np.int64)
+
+    def values_into(self, q, th, ten, sat) -> None:
+        """The complete set's channels (sensor_values) into the given arrays."""
+        c = self.codec
+        sensor_values(self.vals, c.value_chan, self.unw, c.encoder.wire_bits, c.fpar, q, th, ten, sat)
 
     def feed(self, name: str, status: str, counter: int, values: dict):
         """Returns (counter, q, theta, tension, saturated) for a complete set, else None."""
-        vals = self.collect(name, status, counter, values)
-        if vals is None:
+        if not self.collect(name, status, counter, values):
             return None
-        enc = self.codec.encoder
-        q = np.array([enc.to_rad(u.update(vals[m][s])) for u, (m, s) in zip(self.link_unwrap, self.lay.links)])
-        th = np.array([enc.to_rad(u.update(vals[m][s])) for u, (m, s) in zip(self.motor_unwrap, self.lay.motors)])
-        ten = np.empty(self.lay.m)
-        sat = np.zeros(self.lay.m, dtype=bool)
-        for i, (cell, (m, s)) in enumerate(zip(self.codec.cells, self.lay.cells)):
-            ten[i], sat[i] = cell.to_newton(vals[m][s])
+        n, m = self.lay.n, self.lay.m
+        q, th, ten, sat = np.empty(n), np.empty(m), np.empty(m), np.zeros(m, dtype=bool)
+        self.values_into(q, th, ten, sat)
         return counter, q, th, ten, sat
+
+
+def _warm_up() -> None:
+    enc, cells = Encoder(), [LoadCell() for _ in range(4)]
+    codec = TendonRigCodec(2, 4, enc, cells, Amplifier())
+    asm = SensorAssembler(codec)
+    for f in codec.sensor_messages(1, np.zeros(2), np.zeros(4), np.ones(4)):
+        d = codec.frames.decode(f.arbitration_id, bytes(f.data))
+        asm.feed(d.name, d.status, d.counter, d.values)
+    cur, codes, tau = np.zeros(4), np.zeros(4, dtype=np.int64), np.zeros(4)
+    command_codes_kernel(np.zeros(4), codec.apar, cur, codes, tau, np.zeros(4, dtype=np.int64))
+    codec.command_messages(1, codes)
+
+
+register_warmup("tendon codec", _warm_up)

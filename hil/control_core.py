@@ -11,8 +11,8 @@ import numpy as np
 
 from controllers.base import Controller
 from drivers.canio import new_transport_counts, transport_summary
-from drivers.frames import FrameClassifier
-from drivers.tendon_rig import SensorAssembler, TendonRigCodec
+from drivers.frames import FRAME_CLASSES, FrameClassifier
+from drivers.tendon_rig import SensorAssembler, TendonRigCodec, command_codes_kernel
 from hil.supervisor import FAULT_CODES, Limits, SupervisionSettings, Supervisor
 from models.signals import TendonMeasurement
 
@@ -56,6 +56,17 @@ class ControllerCoreBase:
         # filled by the bus node only (time.monotonic() per answered period, hil/timing.py)
         self.t_sensor_rx: list[float] = []
         self.t_command_tx: list[float] = []
+        # message indices and columns handle() looks at (no per-frame dicts or Decoded)
+        fs = codec.frames
+        self.assembler.bind(self.classifier)
+        self._names = [c.name for c in fs.by_index]
+        self._slot = {fs[n].mi: i for i, n in enumerate(assembler.needed)}
+        self._counter_col = [c.signal_index.get("Counter", -1) for c in fs.by_index]
+        rs = fs["RIG_Status"]
+        self._rig_status_mi = rs.mi
+        self._enabled_cols = [rs.signal_index[f"Enabled_{i + 1}"] for i in range(codec.layout.m)]
+        self._amps_on = True
+        self._row = 0                     # results rows recorded (one per answered sensor set)
 
     @property
     def rig_done(self) -> bool:
@@ -65,35 +76,40 @@ class ControllerCoreBase:
     def amps_on(self) -> bool:
         """The rig's last RIG_Status says every amplifier of this rig is enabled (True
         before any status: offline runs have none)."""
-        if not self.rig_flags:
-            return True
-        return all(self.rig_flags.get(f"Enabled_{i + 1}") for i in range(self.codec.layout.m))
+        return self._amps_on
 
     def handle(self, msg, now: float | None = None) -> list:
         """Take one received frame; return the frames to send (commands) if a set completed."""
         if now is None:
             now = (self.k or 0) * self.T
-        lost0 = self.classifier.lost
-        cls, dec = self.classifier.classify(msg.arbitration_id, bytes(msg.data))
-        self.sup.frame(dec.name if dec is not None else None, cls, self.classifier.lost - lost0, now, self.k or 0)
-        if dec is None:
+        clf = self.classifier
+        lost0 = clf.cnt[7]
+        cls, mi = clf.classify_frame(msg.arbitration_id, msg.data)
+        self.sup.frame(self._names[mi] if mi >= 0 else None, FRAME_CLASSES[cls], int(clf.cnt[7] - lost0),
+                       now, self.k or 0)
+        if mi < 0:
             self.unknown_ids += 1
             return []
-        if cls != "ok":
-            if cls in ("crc", "dlc"):
-                self.assembler.feed(dec.name, dec.status, dec.counter, dec.values)    # counted per message there
+        if cls != 0:
+            if (cls == 1 or cls == 2) and mi in self._slot:
+                self.assembler.count(cls)                   # counted per message there
             return []
-        if dec.name == "RIG_Status":
-            self.rig_state = int(dec.values["State"])
-            self.rig_watchdog = bool(dec.values["WatchdogTripped"])
-            self.rig_flags = dec.values
-            self.sup.rig_status(dec.values, now, self.k,
-                                all(dec.values[f"Enabled_{i + 1}"] for i in range(self.codec.layout.m)))
+        if mi == self._rig_status_mi:
+            values = clf.decoded(cls, mi, msg.data).values
+            self.rig_state = int(values["State"])
+            self.rig_watchdog = bool(values["WatchdogTripped"])
+            self.rig_flags = values
+            self._amps_on = all(values[f"Enabled_{i + 1}"] for i in range(self.codec.layout.m))
+            self.sup.rig_status(values, now, self.k, self._amps_on)
             return []
-        got = self.assembler.feed(dec.name, dec.status, dec.counter, dec.values)
-        if got is None:
+        slot = self._slot.get(mi)
+        if slot is None:
             return []
-        counter = got[0]
+        counter = int(clf.values[mi, self._counter_col[mi]])
+        if not self.assembler.feed_ok(slot, counter):
+            return []
+        self._grow()
+        self._convert()
         if self.k is None:
             self.k = 0
         else:
@@ -108,12 +124,12 @@ class ControllerCoreBase:
         frames = None
         if not self.sup.faulted:
             try:
-                frames = self._period(counter, got, now)
+                frames = self._period(counter, now)
             except Exception as exc:  # noqa: BLE001 - any failure of the law is a latched fault
                 self.sup.trip("law_exception", f"{type(exc).__name__}: {exc}", now, self.k)
                 frames = None
         if self.sup.faulted or frames is None:
-            frames = self._zero(counter, got)
+            frames = self._zero(counter)
             self.zero_periods += 1
         else:
             self.sup.commanded()
@@ -121,10 +137,18 @@ class ControllerCoreBase:
         self.compute_s.append(time.perf_counter() - t0)
         return frames
 
-    def _period(self, counter: int, got: tuple, now: float):
+    def _grow(self) -> None:
+        """Make room for results row self._row (the rig kind's record arrays, doubled when full)."""
         raise NotImplementedError
 
-    def _zero(self, counter: int, got: tuple) -> list:
+    def _convert(self) -> None:
+        """A complete sensor set (raw values in self.assembler.vals) -> row self._row."""
+        raise NotImplementedError
+
+    def _period(self, counter: int, now: float):
+        raise NotImplementedError
+
+    def _zero(self, counter: int) -> list:
         raise NotImplementedError
 
     def _next(self, name: str) -> int:
@@ -179,58 +203,77 @@ def sensor_cycles(codec, period_s: float = 0.0) -> dict[str, float]:
 
 
 class TendonControllerCore(ControllerCoreBase):
+    REC = ("t", "q", "q_d", "e", "theta", "tension", "tau", "tau_requested", "saturated")
+
     def __init__(self, law: Controller, codec: TendonRigCodec, period_s: float,
                  supervisor: Supervisor | None = None, step_limits: dict | None = None):
         super().__init__(law, codec, SensorAssembler(codec), period_s, supervisor, step_limits)
-        self.clamp_counts = np.zeros(codec.layout.m, dtype=int)
-        self.rec: dict[str, list] = {k: [] for k in
-                                     ("t", "q", "q_d", "e", "theta", "tension", "tau", "tau_requested")}
+        m = codec.layout.m
+        self.clamp_counts = np.zeros(m, dtype=np.int64)
+        self._cap = 0
+        self._width = {"t": 0, "q": codec.layout.n, "q_d": codec.layout.n, "e": codec.layout.n, "theta": m,
+                       "tension": m, "tau": m, "tau_requested": m, "saturated": m}
+        self.rec: dict[str, np.ndarray] = {}
+        self._tau_zero = np.zeros(m)
+        self._currents = np.zeros(m)
+        self._codes = np.zeros(m, dtype=np.int64)
+        self._grow()
 
-    def _period(self, counter: int, got: tuple, now: float):
-        _, q, theta, tension, sat = got
+    def _grow(self) -> None:
+        if self._row < self._cap:
+            return
+        cap = max(1024, 2 * self._cap)
+        for k, w in self._width.items():
+            a = np.zeros((cap, w) if w else cap, dtype=bool if k == "saturated" else float)
+            if k in self.rec:
+                a[:self._cap] = self.rec[k][:self._cap]
+            self.rec[k] = a
+            setattr(self, "_r_" + k, a)
+        self._cap = cap
+
+    def _convert(self) -> None:
+        r = self._row
+        self.assembler.values_into(self._r_q[r], self._r_theta[r], self._r_tension[r], self._r_saturated[r])
+
+    def _period(self, counter: int, now: float):
+        r = self._row
+        q, tension = self._r_q[r], self._r_tension[r]
         t = self.k * self.T
-        self.sup.measurement(self.k, now, tension=tension, position=q, amps_on=self.amps_on)
+        self.sup.measurement(self.k, now, tension=tension, position=q, amps_on=self._amps_on)
         if self.sup.faulted:
             return None
-        meas = TendonMeasurement(t=t, q=q, theta=theta, tension=tension, saturated=sat)
+        meas = TendonMeasurement(t=t, q=q, theta=self._r_theta[r], tension=tension, saturated=self._r_saturated[r])
         if self.k == 0:
             self.law.reset(meas)
         cmd = self.law.step(t, meas)
         tau_req = np.asarray(cmd.tau, dtype=float)
         if not self.sup.output(tau_req, now, self.k):
             return None
-        return self._answer(counter, got, t, tau_req)
+        return self._answer(counter, t, tau_req)
 
-    def _zero(self, counter: int, got: tuple) -> list:
-        return self._answer(counter, got, self.k * self.T, np.zeros(self.codec.layout.m))
+    def _zero(self, counter: int) -> list:
+        return self._answer(counter, self.k * self.T, self._tau_zero)
 
-    def _answer(self, counter: int, got: tuple, t: float, tau_req: np.ndarray) -> list:
-        _, q, theta, tension, _ = got
-        currents = np.zeros(self.codec.layout.m)
-        for i, tau_i in enumerate(tau_req):
-            currents[i], clamped = self.codec.amp.current_for_torque(float(tau_i))
-            if clamped:
-                self.clamp_counts[i] += 1
-        frames = self.codec.encode_command(counter, currents)
-        q_d = self.law.traj.eval(t, 0)[0]
-        r = self.rec
-        r["t"].append(t)
-        r["q"].append(q)
-        r["q_d"].append(q_d)
-        r["e"].append(q_d - q)
-        r["theta"].append(theta)
-        r["tension"].append(tension)
-        # torque the amplifier will really produce: the set-point code's current
-        amp = self.codec.amp
-        r["tau"].append(np.array([amp.current(amp.code(c))[0] * amp.kt_nm_per_a for c in currents]))
-        r["tau_requested"].append(tau_req)
+    def _answer(self, counter: int, t: float, tau_req: np.ndarray) -> list:
+        r = self._row
+        m = self.codec.layout.m
+        if tau_req.shape != (m,):
+            raise ValueError(f"the law returned {tau_req.shape} torques for {m} motors")
+        # the torque the amplifier will really produce: the set-point code's current
+        command_codes_kernel(tau_req, self.codec.apar, self._currents, self._codes, self._r_tau[r],
+                             self.clamp_counts)
+        frames = self.codec.command_messages(counter, self._codes)
+        q_d = self._r_q_d[r]
+        q_d[:] = self.law.traj.eval(t, 0)[0]
+        np.subtract(q_d, self._r_q[r], out=self._r_e[r])
+        self._r_t[r] = t
+        self._r_tau_requested[r] = tau_req
+        self._row = r + 1
         return frames
 
     def results(self) -> dict[str, np.ndarray]:
-        n, m = self.codec.layout.n, self.codec.layout.m
-        shapes = {"t": (0,), "q": (0, n), "q_d": (0, n), "e": (0, n), "theta": (0, m),
-                  "tension": (0, m), "tau": (0, m), "tau_requested": (0, m)}
-        out = {k: (np.array(v) if v else np.zeros(shapes[k])) for k, v in self.rec.items()}
+        N = self._row
+        out = {k: self.rec[k][:N].copy() for k in self.REC if k != "saturated"}
         out.update(self.stamps())
         return out
 

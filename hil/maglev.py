@@ -48,21 +48,41 @@ class MaglevHardware:
 
 
 class MaglevControllerCore(ControllerCoreBase):
+    REC = ("t", "z", "z_d", "e", "e_f", "i_c", "u_d", "eta_u", "v", "v_requested")
+
     def __init__(self, law, codec: MaglevCodec, period_s: float, supervisor=None, step_limits=None):
         super().__init__(law, codec, MaglevSensorAssembler(codec), period_s, supervisor, step_limits)
         self.clamp_counts = np.zeros(1, dtype=int)
         self.gap_out_of_range = 0
-        self.rec: dict[str, list] = {k: [] for k in ("t", "z", "z_d", "e", "e_f", "i_c", "u_d", "eta_u",
-                                                     "v", "v_requested")}
+        self._cap = 0
+        self.rec: dict[str, np.ndarray] = {}
+        self._pos = np.zeros(1)
+        self._got = (0.0, 0.0, 0, False)
+        self._grow()
 
-    def _period(self, counter: int, got: tuple, now: float):
-        _, z, i_c, gap_range, i_sat = got
+    def _grow(self) -> None:
+        if self._row < self._cap:
+            return
+        cap = max(1024, 2 * self._cap)
+        for k in self.REC:
+            a = np.zeros(cap)
+            if k in self.rec:
+                a[:self._cap] = self.rec[k][:self._cap]
+            self.rec[k] = a
+        self._cap = cap
+
+    def _convert(self) -> None:
+        self._got = self.assembler.values()
+
+    def _period(self, counter: int, now: float):
+        z, i_c, gap_range, i_sat = self._got
         t = self.k * self.T
         self.gap_out_of_range += gap_range != 0
         if gap_range != 0:
             self.sup.trip("position_range", f"gap sensor out of its range ({'below' if gap_range == 1 else 'above'})",
                           now, self.k)
-        self.sup.measurement(self.k, now, position=[z], position_name="gap z [m]")
+        self._pos[0] = z
+        self.sup.measurement(self.k, now, position=self._pos, position_name="gap z [m]")
         if self.sup.faulted:
             return None
         meas = MaglevMeasurement(t=t, z=z, i_c=i_c, gap_range=gap_range, i_saturated=i_sat)
@@ -71,27 +91,28 @@ class MaglevControllerCore(ControllerCoreBase):
         cmd = self.law.step(t, meas)
         if not self.sup.output([cmd.v], now, self.k):
             return None
-        return self._answer(counter, z, i_c, float(cmd.v), cmd.terms)
+        tm = cmd.terms
+        return self._answer(counter, z, i_c, float(cmd.v), tm["z_d"], tm["e"], tm["e_f"], tm["u_d"], tm["eta_u"])
 
-    def _zero(self, counter: int, got: tuple) -> list:
-        _, z, i_c, _, _ = got
+    def _zero(self, counter: int) -> list:
+        z, i_c, _, _ = self._got
         nan = float("nan")
         zd = self.law.traj.eval(self.k * self.T)[0]
-        return self._answer(counter, z, i_c, 0.0, {"z_d": zd, "e": zd - z, "e_f": nan, "u_d": nan, "eta_u": nan})
+        return self._answer(counter, z, i_c, 0.0, zd, zd - z, nan, nan, nan)
 
-    def _answer(self, counter: int, z: float, i_c: float, volts: float, tm: dict) -> list:
+    def _answer(self, counter: int, z: float, i_c: float, volts: float, z_d, e, e_f, u_d, eta_u) -> list:
         t = self.k * self.T
         frames, code, clamped = self.codec.encode_command(counter, volts)
         self.clamp_counts[0] += clamped
-        r = self.rec
-        for key, val in (("t", t), ("z", z), ("z_d", tm["z_d"]), ("e", tm["e"]), ("e_f", tm["e_f"]),
-                         ("i_c", i_c), ("u_d", tm["u_d"]), ("eta_u", tm["eta_u"]),
-                         ("v", self.codec.amp.voltage(code)[0]), ("v_requested", volts)):
-            r[key].append(val)
+        r, rec = self._row, self.rec
+        for key, val in (("t", t), ("z", z), ("z_d", z_d), ("e", e), ("e_f", e_f), ("i_c", i_c), ("u_d", u_d),
+                         ("eta_u", eta_u), ("v", self.codec.amp.voltage(code)[0]), ("v_requested", volts)):
+            rec[key][r] = val
+        self._row = r + 1
         return frames
 
     def results(self) -> dict[str, np.ndarray]:
-        out = {k: np.array(v, dtype=float) for k, v in self.rec.items()}
+        out = {k: self.rec[k][:self._row].copy() for k in self.REC}
         out.update(self.stamps())
         return out
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from drivers.canio import new_transport_counts, transport_summary
 from drivers.realtime import StallMeter
-from drivers.frames import FrameClassifier
+from drivers.frames import FRAME_CLASSES, FrameClassifier
 from virtual_rig.injection import RigInjector
 
 RIG_STATES = {"INIT": 0, "WAITING": 1, "RUNNING": 2, "DONE": 3, "FAULT": 4}
@@ -41,7 +41,6 @@ class RigCoreBase:
         self.watchdog_tripped = False
         self.watchdog_trips = 0
         self.missed_command_periods = 0
-        self._cmd_parts: dict[str, dict] = {}
         self._cmd_counter: int | None = None
         self.counts = {"ok": 0, "crc": 0, "dlc": 0, "unknown_id": 0, "stale_command": 0}
         self.controller_state: int | None = None
@@ -63,6 +62,19 @@ class RigCoreBase:
         self.injector = RigInjector(None)
         self.amp_fault = False
         self.disable_t: float | None = None       # when an enabled amplifier was first disabled (clock)
+        # message indices and signal columns of what handle() looks at (no per-frame dicts)
+        fs = codec.frames
+        en = fs["CTRL_AmpEnable"]
+        self._enable_mi = en.mi
+        self._enable_cols = [en.signal_index[f"Enable_{i + 1}"] for i in range(self.n_axes)]
+        self._clear_col = en.signal_index["ClearFault"]
+        cs = fs["CTRL_Status"]
+        self._ctrl_status_mi, self._ctrl_state_col = cs.mi, cs.signal_index["State"]
+        self._cmd_slot = {fs[name].mi: i for i, name in enumerate(codec.layout.command_messages)}
+        self._cmd_full = (1 << len(self._cmd_slot)) - 1
+        self._cmd_mask = 0
+        self._cmd_counter_col = {fs[name].mi: fs[name].signal_index["Counter"] for name in codec.layout.command_messages}
+        self._cmd_codes = np.zeros(m, dtype=int)
 
     # ------------------------------------------------------------------ frames out
     def status_values(self, state: str) -> dict:
@@ -82,40 +94,45 @@ class RigCoreBase:
     # ------------------------------------------------------------------ frames in
     def handle(self, msg) -> bool:
         """Take one received frame. True when a complete command set for this period arrived."""
-        cls, dec = self.classifier.classify(msg.arbitration_id, bytes(msg.data))
-        self.counts[cls] = self.counts.get(cls, 0) + 1
-        if cls != "ok":
+        cls, mi = self.classifier.classify_frame(msg.arbitration_id, msg.data)
+        name = FRAME_CLASSES[cls]
+        self.counts[name] = self.counts.get(name, 0) + 1
+        if cls != 0:
             return False
-        if dec.name == "CTRL_AmpEnable":
+        vals = self.classifier.values[mi]
+        if mi == self._enable_mi:
             self.enable_seen = True
             was_on = bool(self.enabled.any())
-            for i in range(self.n_axes):
-                self.enabled[i] = bool(dec.values[f"Enable_{i + 1}"])
+            for i, col in enumerate(self._enable_cols):
+                self.enabled[i] = bool(vals[col])
             if was_on and not self.enabled.any() and self.disable_t is None and self.clock is not None:
                 self.disable_t = self.clock()
-            if dec.values["ClearFault"]:
+            if vals[self._clear_col]:
                 self.watchdog_tripped = False
                 self.missed = 0
             return False
-        if dec.name == "CTRL_Status":
-            self.controller_state = int(dec.values["State"])
+        if mi == self._ctrl_status_mi:
+            self.controller_state = int(vals[self._ctrl_state_col])
             return False
-        if dec.name not in self.codec.layout.command_messages:
+        slot = self._cmd_slot.get(mi)
+        if slot is None:
             return False
-        if self._cmd_counter is not None and dec.counter != self._cmd_counter:
-            self._cmd_parts = {}
-        self._cmd_counter = dec.counter
-        self._cmd_parts[dec.name] = dec.values
-        if len(self._cmd_parts) < len(self.codec.layout.command_messages):
+        counter = int(vals[self._cmd_counter_col[mi]])
+        if self._cmd_counter is not None and counter != self._cmd_counter:
+            self._cmd_mask = 0
+        self._cmd_counter = counter
+        self._cmd_mask |= 1 << slot
+        if self._cmd_mask != self._cmd_full:
             return False
-        parts, self._cmd_parts, self._cmd_counter = self._cmd_parts, {}, None
+        self._cmd_mask, self._cmd_counter = 0, None
         if self.clock is not None:
             self.last_command_t = self.clock()
             self._last_command_mark = self.stall.mark()
-        if dec.counter != (self.k & 0xF):
+        if counter != (self.k & 0xF):
             self.counts["stale_command"] += 1
             return False
-        self.latest = np.array(self.codec.command_codes(parts), dtype=int)
+        self.codec.command_codes_into(self.classifier.last_values, self._cmd_codes)
+        self.latest = self._cmd_codes.copy()
         self.got_command = True
         return True
 

@@ -46,6 +46,8 @@ class TendonRigCore(RigCoreBase):
         f = self.plant.tension(x)
         noisy = f + p.cell_noise * self.rng.standard_normal(p.m)
         inj = self.injector
+        if not inj:
+            return self.codec.sensor_messages(self.k & 0xF, q, th, noisy)
         if inj:
             self.inject_period()
             q, noisy = inj.tendon_values(self.k * self.T, q, noisy)
