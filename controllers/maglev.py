@@ -42,14 +42,26 @@ Saturations (Remarks 6.1, 6.2): u_d is clipped to [0, (I_pm + s I_pm)^2] (s =
 `ic_limit_fraction` < 1) and, while clipped, u_d' = 0 so the u_d' terms of W_1 phi^_1 are
 dropped; the current used in 1/(2 i) and in W_1 phi^_1 is I_pm + clip(i_c, -s I_pm, s I_pm),
 so i >= (1 - s) I_pm > 0 and (6.35) is never singular. Every clipped period is counted.
+
+Numeric core (DESIGN.md, issue 16): the equations above are the numba kernels
+`maglev_psfb_output` (every term at one instant and the continuous right-hand side p') and
+`maglev_psfb_step` (the sampled law: the same output, the saturation counts, the exact ZOH
+update of p), written once and type-generic (comparisons on `.real`, np.sin/np.exp in
+gap_reference), so they also run on complex128. MaglevPSFB owns the arrays, validates the
+gains and calls them; its parameters go in as one float64 array (`PAR` names the slots),
+packed at construction and at reset, and by `output()` at every call (analysis and tests
+change the model's estimates on a copy of the law).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from controllers.base import register
-from models.maglev import G, GapTrajectory, backemf_factor, flux_constant, inductance
+from models.jit import kernel, register_warmup
+from models.maglev import G, GapTrajectory, backemf_factor, flux_constant, gap_reference, inductance
 from models.validate import ConfigError, as_float, no_extra_keys, require
 
 MAGLEV_REGISTRY: dict[str, type] = {}
@@ -119,6 +131,77 @@ class MaglevModel:
 GAIN_KEYS = {"k", "K_s", "K_u", "alpha_1", "alpha_2", "alpha_3", "ic_limit_fraction", "w1_form", "source"}
 
 
+# ---------------------------------------------------------------------------- numeric core
+PAR = ("k", "K_s", "K_u", "alpha_1", "alpha_2", "alpha_3", "ic_limit_fraction", "w1_derived", "a", "b",
+       "decay", "M", "g", "I_pm", "L", "R", "B", "z_end", "amplitude", "omega", "rate", "z0")
+TERMS = ("v", "e", "e_f", "z_d", "u_d", "u_d_raw", "eta_u", "w", "zeta", "W1phi1_hat", "i", "ud_clipped")
+FLAGS = ("ud_clipped_low", "ud_clipped_high", "ic_saturated")   # out[len(TERMS):], 0/1 this instant
+N_OUT = len(TERMS) + len(FLAGS)
+
+
+@kernel
+def maglev_filter_rate(e, p, a, b):
+    """p' = -a p + b e (module docstring)."""
+    return -a * p + b * e
+
+
+@kernel
+def maglev_psfb_output(t, z, i_c, p, par, out):
+    """Every term of (6.24)-(6.35) at one instant into out (TERMS, then FLAGS); returns the
+    continuous right-hand side p'. par: PAR."""
+    k, Ks, Ku, a1, a2, a3, s = par[0], par[1], par[2], par[3], par[4], par[5], par[6]
+    M, g, ipm, L, R, B = par[11], par[12], par[13], par[14], par[15], par[16]
+    zd, zd1, zd2, zd3 = gap_reference(t, par[17], par[18], par[19], par[20], par[21])
+    e = zd - z                                                              # (6.15)
+    ef = p - k * e
+    w = -M * (zd2 - g) + k * Ks * ef - Ks * e
+    ud_raw = z * z * w                                                      # (6.26)
+    lim = s * ipm
+    ud_max = (ipm + lim) ** 2
+    ud = ud_raw                                                             # Remark 6.1
+    if 0.0 > ud.real:
+        ud = 0.0
+    if ud_max < ud.real:
+        ud = ud_max
+    clipped = ud != ud_raw
+    ic = i_c                                                                # Remark 6.2
+    if -lim > ic.real:
+        ic = -lim
+    if lim < ic.real:
+        ic = lim
+    i = ipm + ic
+    eta_u = i * i - ud                                                      # (6.24)
+    zeta = zd1 + a1 * e + a2 * ef
+    w1 = -2.0 * i * (R * ic + B * zeta)
+    if not clipped:
+        if par[7] != 0.0:                                                   # derived
+            w1 += (L * z * z * (M * zd3 - k * Ks * (-a3 * ef + a2 * e) - Ks * (a1 * e + a2 * ef))
+                   - L * 2.0 * z * zeta * w)
+        else:                                                               # (6.32) as printed
+            w1 += (L * z * z * (M * zd2 + k * Ks * (-a3 * ef + a2 * e) + Ks * (-a1 * e - a2 * ef))
+                   - L * 2.0 * z * zeta * w)
+    v = (-Ku * eta_u - w1) / (2.0 * i)                                      # (6.35)
+    out[0], out[1], out[2], out[3], out[4], out[5] = v, e, ef, zd, ud, ud_raw
+    out[6], out[7], out[8], out[9], out[10] = eta_u, w, zeta, w1, i
+    out[11] = 1.0 if clipped else 0.0
+    out[12] = 1.0 if ud_raw.real < 0.0 else 0.0
+    out[13] = 1.0 if ud_raw.real > ud_max else 0.0
+    out[14] = 1.0 if ic != i_c else 0.0
+    return maglev_filter_rate(e, p, par[8], par[9])
+
+
+@kernel
+def maglev_psfb_step(t, z, i_c, p, par, out, counts):
+    """The sampled law: maglev_psfb_output, the saturation counts (int64[3], FLAGS) and the
+    exact zero-order-hold update p_{k+1} = e^{-aT} p_k + (1 - e^{-aT}) (b/a) e_k (returned)."""
+    maglev_psfb_output(t, z, i_c, p, par, out)
+    for j in range(3):
+        if out[12 + j] != 0.0:
+            counts[j] += 1
+    decay = par[10]
+    return decay * p + (1.0 - decay) * (par[9] / par[8]) * out[1]
+
+
 @register_maglev("maglev-psfb")
 class MaglevPSFB:
     """(6.15)-(6.39), module docstring. State: the filter variable p = e_f + k e."""
@@ -147,13 +230,29 @@ class MaglevPSFB:
         self.b = self.a * self.k + self.a2 - self.k * self.a1
         self.decay = math.exp(-self.a * self.T)
         self.p = 0.0
-        self.counts = {"ud_clipped_low": 0, "ud_clipped_high": 0, "ic_saturated": 0}
+        self._counts = np.zeros(len(FLAGS), dtype=np.int64)
+        self._out = np.zeros(N_OUT)
+        self._par = self.parameters()
+
+    @property
+    def counts(self) -> dict:
+        """Clipped periods of the sampled law (and of output(count=True)) per saturation."""
+        return {name: int(c) for name, c in zip(FLAGS, self._counts)}
+
+    def parameters(self) -> np.ndarray:
+        """par of the kernels (PAR), from the current gains, model and trajectory."""
+        mdl, tr = self.model, self.traj
+        return np.array([self.k, self.Ks, self.Ku, self.a1, self.a2, self.a3, self.s,
+                         1.0 if self.w1_form == "derived" else 0.0, self.a, self.b, self.decay,
+                         mdl.M, mdl.g, mdl.i_pm_a, mdl.inductance_h, mdl.resistance_ohm, mdl.backemf_v_s_per_m,
+                         tr.z_end_m, tr.amplitude_m, tr.omega_rad_s, tr.rate_1_s, tr.z0_m], dtype=np.float64)
 
     def reset(self, meas: MaglevMeasurement) -> None:
         """Start the trajectory at the measured gap and e_f(0) = 0 (6.17): p(0) = k e(0)."""
         self.traj.start_at(meas.z)
         zd = self.traj.eval(meas.t)[0]
         self.p = self.k * (zd - meas.z)
+        self._par = self.parameters()
 
     def state(self) -> dict:
         return {"p": self.p}
@@ -161,48 +260,33 @@ class MaglevPSFB:
     # ---------------------------------------------------------------- continuous-time form
     def filter_rate(self, e: float, p: float) -> float:
         """p' = -a p + b e (module docstring)."""
-        return -self.a * p + self.b * e
+        return maglev_filter_rate(e, p, self.a, self.b)
 
     def output(self, t: float, z: float, i_c: float, p: float, count: bool = False) -> dict:
-        """v and every intermediate term of (6.24)-(6.35) at one instant."""
-        mdl = self.model
-        k, Ks, a1, a2, a3 = self.k, self.Ks, self.a1, self.a2, self.a3
-        zd, zd1, zd2, zd3 = self.traj.eval(t)
-        e = zd - z
-        ef = p - k * e
-        w = -mdl.M * (zd2 - mdl.g) + k * Ks * ef - Ks * e
-        ud_raw = z * z * w                                                     # (6.26)
-        lim = self.s * mdl.i_pm_a
-        ud_max = (mdl.i_pm_a + lim) ** 2
-        ud = min(max(ud_raw, 0.0), ud_max)                                     # Remark 6.1
-        clipped = ud != ud_raw
-        ic = min(max(i_c, -lim), lim)                                          # Remark 6.2
-        i = mdl.i_pm_a + ic
+        """v and every intermediate term of (6.24)-(6.35) at one instant (maglev_psfb_output,
+        parameters read now)."""
+        cplx = any(isinstance(v, complex) or np.iscomplexobj(v) for v in (t, z, i_c, p))
+        out = np.empty(N_OUT, dtype=np.complex128 if cplx else np.float64)
+        if cplx:
+            maglev_psfb_output(complex(t), complex(z), complex(i_c), complex(p), self.parameters(), out)
+        else:
+            maglev_psfb_output(float(t), float(z), float(i_c), float(p), self.parameters(), out)
         if count:
-            self.counts["ud_clipped_low"] += ud_raw < 0.0
-            self.counts["ud_clipped_high"] += ud_raw > ud_max
-            self.counts["ic_saturated"] += ic != i_c
-        eta_u = i * i - ud                                                     # (6.24)
-        zeta = zd1 + a1 * e + a2 * ef
-        L, R, B = mdl.inductance_h, mdl.resistance_ohm, mdl.backemf_v_s_per_m
-        w1 = -2.0 * i * (R * ic + B * zeta)
-        if not clipped:
-            if self.w1_form == "derived":
-                w1 += (L * z * z * (mdl.M * zd3 - k * Ks * (-a3 * ef + a2 * e) - Ks * (a1 * e + a2 * ef))
-                       - L * 2.0 * z * zeta * w)
-            else:                                                              # (6.32) as printed
-                w1 += (L * z * z * (mdl.M * zd2 + k * Ks * (-a3 * ef + a2 * e) + Ks * (-a1 * e - a2 * ef))
-                       - L * 2.0 * z * zeta * w)
-        v = (-self.Ku * eta_u - w1) / (2.0 * i)                                # (6.35)
-        return {"v": v, "e": e, "e_f": ef, "z_d": zd, "u_d": ud, "u_d_raw": ud_raw, "eta_u": eta_u,
-                "w": w, "zeta": zeta, "W1phi1_hat": w1, "i": i, "ud_clipped": clipped}
+            self._counts += (out[len(TERMS):].real != 0.0)
+        vals = out.tolist()
+        terms = dict(zip(TERMS, vals))
+        terms["ud_clipped"] = bool(vals[11].real != 0.0)
+        return terms
 
     # ---------------------------------------------------------------- sampled law
     def step(self, t: float, meas: MaglevMeasurement) -> MaglevCommand:
-        out = self.output(t, meas.z, meas.i_c, self.p, count=True)
-        e = out["e"]
-        self.p = self.decay * self.p + (1.0 - self.decay) * (self.b / self.a) * e    # exact ZOH
-        return MaglevCommand(v=out["v"], terms=out)
+        out = self._out
+        self.p = maglev_psfb_step(float(t), float(meas.z), float(meas.i_c), float(self.p), self._par, out,
+                                  self._counts)
+        vals = out.tolist()
+        terms = dict(zip(TERMS, vals))
+        terms["ud_clipped"] = vals[11] != 0.0
+        return MaglevCommand(v=vals[0], terms=terms)
 
 
 def make_maglev_controller(name: str, model: MaglevModel, gains: dict, trajectory: GapTrajectory,
@@ -210,3 +294,16 @@ def make_maglev_controller(name: str, model: MaglevModel, gains: dict, trajector
     if name not in MAGLEV_REGISTRY:
         raise ConfigError(f"controller: unknown maglev law {name!r} (known: {sorted(MAGLEV_REGISTRY)})")
     return MAGLEV_REGISTRY[name](model, gains or {}, trajectory, period_s, where=where)
+
+
+def _warm_up() -> None:
+    """The law's kernels on float64 (the sampled step, the continuous output and p')."""
+    par = np.array([1e4, 50.0, 100.0, 50.0, 0.43, 0.05, 0.95, 1.0, 4300.05, 4.3e7, 0.0, 110.0, 9.81,
+                    12.5, 0.3, 1.0, -30.0, 0.0122, 0.001, 0.3, 1.0, 0.018])
+    out = np.zeros(N_OUT)
+    maglev_psfb_output(0.01, 0.0175, 0.1, 0.0, par, out)
+    maglev_psfb_step(0.01, 0.0175, 0.1, 0.0, par, out, np.zeros(len(FLAGS), dtype=np.int64))
+    maglev_filter_rate(0.001, 0.0, 4300.05, 4.3e7)
+
+
+register_warmup("maglev-psfb law", _warm_up)

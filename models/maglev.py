@@ -32,6 +32,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from models.jit import kernel, register_warmup
 from models.validate import ConfigError, as_float, no_extra_keys
 
 MU0 = 4e-7 * math.pi          # N A^-2 (Table 6.1)
@@ -43,27 +46,32 @@ def flux_constant(turns: float, area_m2: float) -> float:
     return turns * turns * MU0 * area_m2
 
 
-def force(z: float, i: float, c: float) -> float:
+@kernel
+def force(z, i, c):
     """F_e(z, i) = c i^2 / z^2 (6.6), attracting the body towards the magnet (z smaller)."""
     return c * i * i / (z * z)
 
 
-def flux_linkage(z: float, i: float, c: float) -> float:
+@kernel
+def flux_linkage(z, i, c):
     """lambda(z, i) = 2 c i / z (6.5)."""
     return 2.0 * c * i / z
 
 
-def current_from_flux(z: float, lam: float, c: float) -> float:
+@kernel
+def current_from_flux(z, lam, c):
     """i from lambda = 2 c i / z."""
     return lam * z / (2.0 * c)
 
 
-def inductance(z: float, c: float) -> float:
+@kernel
+def inductance(z, c):
     """L(z) = d lambda / d i = 2 c / z (module docstring: the factor 2 of (6.5) kept)."""
     return 2.0 * c / z
 
 
-def backemf_factor(z: float, i: float, c: float) -> float:
+@kernel
+def backemf_factor(z, i, c):
     """B(z, i) = d lambda / d z = -2 c i / z^2."""
     return -2.0 * c * i / (z * z)
 
@@ -72,6 +80,22 @@ def zero_power_gap(mass_kg: float, c: float, i_pm: float, g: float = G) -> float
     """The gap at which the permanent magnet alone (i_c = 0) carries the weight:
     c I_pm^2 / z^2 = m g. Table 6.1 gives 12.0 mm (the thesis's trajectories end at 12.2)."""
     return i_pm * math.sqrt(c / (mass_kg * g))
+
+
+@kernel
+def gap_reference(t, z_end, a, w, r, z0):
+    """(z_d, z_d', z_d'', z_d''') of GapTrajectory (its docstring) at t; t may be complex
+    (np.sin, np.exp on scalars)."""
+    sw, cw = np.sin(w * t), np.cos(w * t)
+    s = z_end + a * sw
+    s1, s2, s3 = a * w * cw, -a * w * w * sw, -a * w * w * w * cw
+    er = np.exp(-r * t)
+    h, h1, h2, h3 = 1.0 - er, r * er, -r * r * er, r * r * r * er
+    d = s - z0
+    return (z0 + d * h,
+            s1 * h + d * h1,
+            s2 * h + 2.0 * s1 * h1 + d * h2,
+            s3 * h + 3.0 * s2 * h1 + 3.0 * s1 * h2 + d * h3)
 
 
 @dataclass
@@ -98,18 +122,8 @@ class GapTrajectory:
         self.z0_m = float(z0_m)
 
     def eval(self, t: float) -> tuple[float, float, float, float]:
-        """(z_d, z_d', z_d'', z_d''')."""
-        a, w, r = self.amplitude_m, self.omega_rad_s, self.rate_1_s
-        sw, cw = math.sin(w * t), math.cos(w * t)
-        s = self.z_end_m + a * sw
-        s1, s2, s3 = a * w * cw, -a * w * w * sw, -a * w * w * w * cw
-        er = math.exp(-r * t)
-        h, h1, h2, h3 = 1.0 - er, r * er, -r * r * er, r * r * r * er
-        d = s - self.z0_m
-        return (self.z0_m + d * h,
-                s1 * h + d * h1,
-                s2 * h + 2.0 * s1 * h1 + d * h2,
-                s3 * h + 3.0 * s2 * h1 + 3.0 * s1 * h2 + d * h3)
+        """(z_d, z_d', z_d'', z_d''') by the kernel gap_reference."""
+        return gap_reference(t, self.z_end_m, self.amplitude_m, self.omega_rad_s, self.rate_1_s, self.z0_m)
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "trajectory") -> "GapTrajectory":
@@ -125,3 +139,15 @@ class GapTrajectory:
                 setattr(out, key, as_float(d[key], f"{where}.{key}", nonneg=key == "amplitude_m",
                                            positive=key != "amplitude_m"))
         return out
+
+
+def _warm_up() -> None:
+    """The scalar kernels on float64 (the plant's and the law's kernels inline them)."""
+    for f in (force, flux_linkage, backemf_factor):
+        f(0.012, 12.5, 0.05)
+    current_from_flux(0.012, 0.1, 0.05)
+    inductance(0.012, 0.05)
+    gap_reference(0.1, 0.0122, 0.001, 0.3, 1.0, 0.018)
+
+
+register_warmup("maglev model", _warm_up)

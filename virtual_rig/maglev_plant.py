@@ -14,16 +14,39 @@ the acceleration into it is cut, so the body stays until the net force pulls it 
 The bounded disturbance F_d (positive: downwards, with gravity) is switched on in YAML:
 `sine` A sin(2 pi f (t - t_0)) or `step` A, for t >= t_0.
 
-Integrator: classical RK4, `substeps` per period, plain floats (three states); checked
-against solve_ivp in tests/test_maglev.py.
+Integrator: classical RK4, `substeps` per period (three states); checked against solve_ivp
+in tests/test_maglev.py.
+
+Numeric core (DESIGN.md, issue 16): the right-hand side, the contacts, the disturbance and the
+RK4 period are the numba kernels `maglev_rhs`, `maglev_contact`, `disturbance_force` and
+`maglev_rk4` (with `current_from_flux`, `force` of models/maglev.py), written once; the
+parameters go in as one float64 array prepared in MaglevPlant.__init__:
+
+    par = [c, g, m, l_pm, stop_gap, R, I_pm, disturbance code, amplitude, frequency, start]
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from models.maglev import G, current_from_flux, flux_constant, flux_linkage, zero_power_gap
+import numpy as np
+
+from models.jit import kernel, register_warmup
+from models.maglev import G, current_from_flux, flux_constant, flux_linkage, force, zero_power_gap
 from models.validate import ConfigError, as_float, no_extra_keys, require
+
+
+DISTURBANCE_CODES = {"none": 0.0, "step": 1.0, "sine": 2.0}
+
+
+@kernel
+def disturbance_force(t, kind, amplitude, frequency, start):
+    """F_d(t) [N], positive downwards: 0 (kind 0 or t < start), A (1: step) or
+    A sin(2 pi f (t - start)) (2: sine)."""
+    if kind == 0.0 or t < start:
+        return 0.0
+    if kind == 1.0:
+        return amplitude
+    return amplitude * np.sin(2.0 * np.pi * frequency * (t - start))
 
 
 @dataclass
@@ -34,11 +57,8 @@ class Disturbance:
     start_s: float = 0.0
 
     def __call__(self, t: float) -> float:
-        if self.kind == "none" or t < self.start_s:
-            return 0.0
-        if self.kind == "step":
-            return self.amplitude_n
-        return self.amplitude_n * math.sin(2.0 * math.pi * self.frequency_hz * (t - self.start_s))
+        return disturbance_force(t, DISTURBANCE_CODES[self.kind], self.amplitude_n, self.frequency_hz,
+                                 self.start_s)
 
     @classmethod
     def from_dict(cls, d: dict, where: str) -> "Disturbance":
@@ -153,64 +173,116 @@ class MaglevRigParams:
                    substeps=int(num(sim, "substeps", f"{where}.simulation", 10, positive=True)))
 
 
+@kernel
+def maglev_rhs(t, z, zd, lam, v, par):
+    """(z', z'', lambda'):  m z'' = m g - c i^2/z^2 + F_d (6.1), (6.6);  lambda' = v - R i_c
+    (6.10) with i = lambda z/(2c) (6.5), i_c = i - I_pm (6.3); a contact (z <= l_pm, z >= stop)
+    holds the body while the net force pushes into it."""
+    c, g, mass, lpm, stop, res, ipm = par[0], par[1], par[2], par[3], par[4], par[5], par[6]
+    i = current_from_flux(z, lam, c)
+    acc = g - force(z, i, c) / mass + disturbance_force(t, par[7], par[8], par[9], par[10]) / mass
+    if (z <= lpm and acc < 0.0) or (z >= stop and acc > 0.0):
+        acc = 0.0                     # held by the contact
+    return zd, acc, v - res * (i - ipm)
+
+
+@kernel
+def maglev_contact(z, zd, lpm, stop):
+    """Inelastic contacts: at the magnet (z <= l_pm) or on the stop the velocity into the
+    contact is set to 0 (max/min with Python's tie rules)."""
+    if z <= lpm:
+        return lpm, (0.0 if 0.0 > zd else zd)
+    if z >= stop:
+        return stop, (0.0 if 0.0 < zd else zd)
+    return z, zd
+
+
+@kernel
+def maglev_rk4(x, t, v, period_s, substeps, par):
+    """One period under a constant coil voltage v: `substeps` RK4 steps of maglev_rhs, the
+    contacts applied to every stage; x = [z, z', lambda] advanced in place, returns t + T
+    (accumulated substep by substep)."""
+    h = period_s / substeps
+    lpm, stop = par[3], par[4]
+    z, zd, lam = x[0], x[1], x[2]
+    for _ in range(substeps):
+        a1, b1, c1 = maglev_rhs(t, z, zd, lam, v, par)
+        z2, zd2 = maglev_contact(z + h / 2 * a1, zd + h / 2 * b1, lpm, stop)
+        a2, b2, c2 = maglev_rhs(t + h / 2, z2, zd2, lam + h / 2 * c1, v, par)
+        z3, zd3 = maglev_contact(z + h / 2 * a2, zd + h / 2 * b2, lpm, stop)
+        a3, b3, c3 = maglev_rhs(t + h / 2, z3, zd3, lam + h / 2 * c2, v, par)
+        z4, zd4 = maglev_contact(z + h * a3, zd + h * b3, lpm, stop)
+        a4, b4, c4 = maglev_rhs(t + h, z4, zd4, lam + h * c3, v, par)
+        z, zd = maglev_contact(z + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4), zd + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4),
+                               lpm, stop)
+        lam += h / 6 * (c1 + 2 * c2 + 2 * c3 + c4)
+        t += h
+    x[0], x[1], x[2] = z, zd, lam
+    return t
+
+
+def plant_parameters(p: MaglevRigParams) -> np.ndarray:
+    """par of the kernels (module docstring)."""
+    d = p.disturbance
+    return np.array([p.c, p.g, p.mass_kg, p.l_pm_m, p.stop_gap_m, p.resistance_ohm, p.i_pm_a,
+                     DISTURBANCE_CODES[d.kind], d.amplitude_n, d.frequency_hz, d.start_s], dtype=np.float64)
+
+
 class MaglevPlant:
-    """x = [z, z', lambda]; `step(v, T)` integrates one period under a constant coil voltage."""
+    """x = [z, z', lambda]; `step(v, T)` integrates one period under a constant coil voltage.
+
+    `x` is the plant's own float64 array, advanced in place; assigning copies into it. The
+    parameters (including the disturbance) are read once, here."""
 
     def __init__(self, p: MaglevRigParams):
         self.p = p
         self.c = p.c
         self.t = 0.0
+        self.par = plant_parameters(p)
+        self.substeps = int(p.substeps)
         i0 = p.initial_coil_current_a + p.i_pm_a
-        self.x = [p.initial_gap_m, 0.0, flux_linkage(p.initial_gap_m, i0, self.c)]
+        self._x = np.array([p.initial_gap_m, 0.0, flux_linkage(p.initial_gap_m, i0, self.c)], dtype=np.float64)
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._x
+
+    @x.setter
+    def x(self, value) -> None:
+        self._x[:] = np.asarray(value, dtype=np.float64)
 
     def current(self, x=None) -> float:
         """Total equivalent current i = i_c + I_pm (6.3)."""
-        x = self.x if x is None else x
+        x = self._x if x is None else x
         return current_from_flux(x[0], x[2], self.c)
 
     def coil_current(self, x=None) -> float:
         return self.current(x) - self.p.i_pm_a
 
     def force(self, x=None) -> float:
-        x = self.x if x is None else x
-        i = self.current(x)
-        return self.c * i * i / (x[0] * x[0])
+        x = self._x if x is None else x
+        return force(x[0], self.current(x), self.c)
 
     def at_magnet(self) -> bool:
-        return self.x[0] <= self.p.l_pm_m
+        return bool(self._x[0] <= self.p.l_pm_m)
 
     def on_stop(self) -> bool:
-        return self.x[0] >= self.p.stop_gap_m
+        return bool(self._x[0] >= self.p.stop_gap_m)
 
     def deriv(self, t: float, z: float, zd: float, lam: float, v: float):
-        p = self.p
-        i = lam * z / (2.0 * self.c)
-        acc = p.g - self.c * i * i / (z * z) / p.mass_kg + p.disturbance(t) / p.mass_kg
-        if (z <= p.l_pm_m and acc < 0.0) or (z >= p.stop_gap_m and acc > 0.0):
-            acc = 0.0                     # held by the contact
-        return zd, acc, v - p.resistance_ohm * (i - p.i_pm_a)
-
-    def _contact(self, z: float, zd: float) -> tuple[float, float]:
-        p = self.p
-        if z <= p.l_pm_m:
-            return p.l_pm_m, max(zd, 0.0)
-        if z >= p.stop_gap_m:
-            return p.stop_gap_m, min(zd, 0.0)
-        return z, zd
+        """(z', z'', lambda') at one instant (maglev_rhs)."""
+        return maglev_rhs(float(t), float(z), float(zd), float(lam), float(v), self.par)
 
     def step(self, v: float, T: float) -> None:
-        n = self.p.substeps
-        h = T / n
-        z, zd, lam = self.x
-        t = self.t
-        f = self.deriv
-        for _ in range(n):
-            a1, b1, c1 = f(t, z, zd, lam, v)
-            a2, b2, c2 = f(t + h / 2, *self._contact(z + h / 2 * a1, zd + h / 2 * b1), lam + h / 2 * c1, v)
-            a3, b3, c3 = f(t + h / 2, *self._contact(z + h / 2 * a2, zd + h / 2 * b2), lam + h / 2 * c2, v)
-            a4, b4, c4 = f(t + h, *self._contact(z + h * a3, zd + h * b3), lam + h * c3, v)
-            z, zd = self._contact(z + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4), zd + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4))
-            lam += h / 6 * (c1 + 2 * c2 + 2 * c3 + c4)
-            t += h
-        self.x = [z, zd, lam]
-        self.t = t
+        self.t = maglev_rk4(self._x, self.t, float(v), float(T), self.substeps, self.par)
+
+
+def _warm_up() -> None:
+    par = np.array([0.0452, 9.81, 5.0, 0.003, 0.018, 1.0, 12.5, 2.0, 1.0, 1.0, 0.0])
+    x = np.array([0.0121, 0.0, 1e-3])
+    maglev_rhs(0.0, 0.0121, 0.0, 1e-3, 0.0, par)
+    maglev_rk4(x, 0.0, 0.0, 0.001, 10, par)
+    disturbance_force(0.0, 2.0, 1.0, 1.0, 0.0)
+
+
+register_warmup("maglev plant", _warm_up)
