@@ -4,12 +4,13 @@
 
 Speed: `hil.offline.run_offline` (the rig and controller cores, every frame encoded and
 decoded, RK4 with the rig's substeps) against the simulated time, split into plant,
-sensor frames and controller. Accuracy: the torques the rig applied in that run, held
-over each period, drive the same plant integrated by `solve_ivp` (DOP853, rtol 1e-11,
-atol 1e-13, restarted at every period boundary so the hold is exact) through the numpy
-reference path of the dynamics (TendonPlant.deriv); the RK4 trajectory is compared with it
-(largest |difference| of q and theta relative to their largest value, and of the tension
-in N). Goal (reported, not asserted): >= 20x faster than real time within 0.1 %.
+sensor frames and controller; the plant line also gives TendonPlant.step alone (the compiled
+RK4-period kernel, compiled or loaded before the timing starts; benchmarks/plant_step.py times
+it in isolation). Accuracy: the torques the rig applied in that run, held over each period,
+drive the same plant integrated by `solve_ivp` (DOP853, rtol 1e-11, atol 1e-13, restarted
+at every period boundary so the hold is exact) through the plant's right-hand-side kernel
+(TendonPlant.deriv); the RK4 trajectory is compared with it (largest |difference| of q and
+theta relative to their largest value, and of the tension in N). Goal (reported, not asserted): >= 20x faster than real time within 0.1 %.
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from scipy.integrate import solve_ivp
 
 from hil.config import load_experiment
 from hil.offline import make_cores, n_periods
+from models.jit import warm_up
 from virtual_rig.tendon_plant import TendonPlant
 
 
@@ -33,6 +35,15 @@ def main() -> int:
     exp = load_experiment(args.config).with_overrides(controller=args.law, duration=args.duration)
     rig, ctrl = make_cores(exp)
     rig.handle(ctrl.enable_frame(True))
+    warm_up()
+    plant_step_s = [0.0]
+    plant_step = rig.plant.step
+
+    def timed_plant_step(tau, period_s):
+        t0 = time.perf_counter()
+        plant_step(tau, period_s)
+        plant_step_s[0] += time.perf_counter() - t0
+    rig.plant.step = timed_plant_step
     parts = {"plant (RK4, rig.advance)": 0.0, "rig sensor frames": 0.0, "controller (decode, law, encode)": 0.0}
     t_all = time.perf_counter()
     for _ in range(n_periods(exp)):
@@ -56,6 +67,10 @@ def main() -> int:
     print(f"  wall {wall:.2f} s: {exp.run.duration_s / wall:.2f}x real time (goal >= 20x)")
     for k, v in parts.items():
         print(f"    {k:<34} {v:7.2f} s  {1e6 * v / n_periods(exp):7.1f} us/period")
+        if k.startswith("plant"):
+            v = plant_step_s[0]
+            print(f"      {'of which TendonPlant.step (kernel)':<32} {v:7.2f} s  "
+                  f"{1e6 * v / n_periods(exp):7.1f} us/period")
     truth = rig.truth()
     tau = truth["tau_applied"]
     ref_plant = TendonPlant(exp.rig_params())
