@@ -10,7 +10,8 @@ it in isolation). Accuracy: the torques the rig applied in that run, held over e
 drive the same plant integrated by `solve_ivp` (DOP853, rtol 1e-11, atol 1e-13, restarted
 at every period boundary so the hold is exact) through the plant's right-hand-side kernel
 (TendonPlant.deriv); the RK4 trajectory is compared with it (largest |difference| of q and
-theta relative to their largest value, and of the tension in N). Goal (reported, not asserted): >= 20x faster than real time within 0.1 %.
+theta relative to their largest value, and of the tension in N). Goal (reported, not asserted):
+>= 20x faster than real time within 0.1 %.
 """
 from __future__ import annotations
 
