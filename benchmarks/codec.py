@@ -1,6 +1,10 @@
 """Encode/decode cost per CAN frame and per period (issue 7).
 
-    python benchmarks/codec.py [--config tendon-2link-4motor] [--count 3000]
+    python benchmarks/codec.py [--config tendon-2link-4motor] [--count 3000] [--reference]
+
+`--reference` runs the same cores with every message on the cantools path (the compiled
+codecs of drivers/codec_kernels.py switched off per message, as after a failed load-time
+check), so the speed-up is a ratio of two runs of this script on the same machine.
 
 Per DBC message of the rig's layout: MessageCodec.encode (raw signals -> bytes, E2E CRC)
 and decode (length, CRC check, signals), median and p99 in us; then per period: the rig's
@@ -39,13 +43,22 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="tendon-2link-4motor")
     ap.add_argument("--count", type=int, default=3000)
+    ap.add_argument("--reference", action="store_true", help="cantools codecs instead of the compiled ones")
     args = ap.parse_args()
+    from models.jit import warm_up
+    warm_up()
+    if args.reference:
+        from drivers import frames as fr
+        for name in ("tendon_rig", "maglev"):
+            cdb = fr.compiled_dbc(name)
+            cdb.compiled = [False] * len(cdb.compiled)
     exp = load_experiment(args.config)
     rig, ctrl = make_cores(exp, "pid")
     rig.handle(ctrl.enable_frame(True))
     fs = ctrl.codec.frames
     lay = ctrl.codec.layout
-    print(f"frame codecs of {exp.name} ({args.count} calls each; us)")
+    print(f"frame codecs of {exp.name} ({args.count} calls each; us; "
+          f"{'cantools reference' if args.reference else 'compiled'})")
     print(f"{'operation':<34} {'median':>8} {'p99':>8}")
     sample = {f.arbitration_id: f for f in rig.sensor_frames()}
     for name in lay.sensor_messages + lay.command_messages:
@@ -74,7 +87,20 @@ def main() -> int:
     def answer():
         for f in next(it):
             ctrl2.handle(f)
-    print(row("controller: one period (pid)", timed(answer, args.count)))
+    law_us = []
+    step = ctrl2.law.step
+
+    def timed_step(t, meas):
+        t0 = time.perf_counter_ns()
+        out = step(t, meas)
+        law_us.append((time.perf_counter_ns() - t0) / 1000.0)
+        return out
+    ctrl2.law.step = timed_step
+    whole = timed(answer, args.count)
+    law = np.array(law_us[-len(whole):])
+    print(row("controller: one period (pid)", whole))
+    print(row("  of which law.step", law))
+    print(row("  without the law", whole - law))
     n_crc = len(lay.sensor_messages) + len(lay.command_messages)
     print(f"E2E CRCs per period: {n_crc} (sensor decode + command encode) = "
           f"{n_crc * np.median(crc_us):.0f} us of the controller's period at the median")

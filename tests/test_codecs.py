@@ -130,3 +130,51 @@ def test_table_crc_equals_cantools_profile2_on_random_payloads():
         for length in (2, 3, 5, 8):
             payload = bytes(rnd.randrange(256) for _ in range(length))
             assert PROFILE2_CRC(payload, data_id) == compute_profile2_crc(payload, data_id)
+
+
+def _codec_cases():
+    from drivers.frames import FrameSet
+    for dbc in ("tendon_rig", "maglev"):
+        fs = FrameSet(dbc)
+        for codec in fs.by_index:
+            yield dbc, codec.name
+
+
+@pytest.mark.parametrize("dbc, name", list(_codec_cases()))
+def test_compiled_codec_equals_cantools_bit_for_bit(dbc, name):
+    """Every message of both DBCs: the compiled codec (drivers/codec_kernels.py) is in use and
+    encodes random raw values and decodes random payloads exactly as cantools does (with
+    cantools' own compute_profile2_crc for the E2E byte)."""
+    from hypothesis import given, settings, strategies as st
+
+    from cantools.autosar.end_to_end import compute_profile2_crc
+    from drivers.frames import FrameClassifier, FrameSet
+
+    fs = FrameSet(dbc)
+    codec = fs[name]
+    msg = codec.msg
+    assert codec.compiled
+
+    def rng(sig):
+        return (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed else (0, (1 << sig.length) - 1)
+    values = st.fixed_dictionaries({s.name: st.integers(*rng(s)) for s in msg.signals})
+
+    @settings(max_examples=150, deadline=None)
+    @given(vals=values, payload=st.binary(min_size=msg.length, max_size=msg.length))
+    def check(vals, payload):
+        counter = vals.get("Counter", 0)
+        ref = bytearray(msg.encode(dict(vals, Counter=counter & 0xF) if "Counter" in vals else vals,
+                                   scaling=False, strict=False, padding=False))
+        if codec.e2e:
+            ref[0] = compute_profile2_crc(bytes(ref), codec.data_id)
+        assert codec.encode(vals, counter) == bytes(ref)
+        if codec.e2e:
+            good = bytearray(payload)
+            good[0] = compute_profile2_crc(bytes(good), codec.data_id)
+            payload = bytes(good)
+        dec = codec.decode(payload)
+        assert dec.status == "ok"
+        assert dec.values == msg.decode(payload, decode_choices=False, scaling=False)
+        cls, d = FrameClassifier(fs).classify(codec.frame_id, payload)
+        assert d.values == dec.values
+    check()
