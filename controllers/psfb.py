@@ -33,8 +33,9 @@ import numpy as np
 from controllers.base import register
 from controllers.continuous import ContinuousLaw, StateLayout, complex_step
 from controllers.feedforward import LinkFilterAdaptation
+from controllers import psfb_kernels as K
 from controllers.link_kernels import desired_tension_into, promote
-from models.signals import TendonMeasurement
+from models.signals import TendonCommand, TendonMeasurement
 from models.tendon import tendon_elongation
 from models.validate import as_float, gain
 
@@ -126,21 +127,37 @@ class PSFB(AdaptiveLinkLaw):
         self.declare_linear("v0", self.a0, np.vstack([zero, eye]))
         self.last: dict[str, np.ndarray] = {}
         self.reference = False          # True: complex-step derivatives (slower, the proof)
+        self._kargs = None
 
     # ------------------------------------------------------------------ pieces
+    def _kernel_args(self):
+        """(lk, mdl, law) of the kernels in controllers/psfb_kernels.py, built once."""
+        if getattr(self, "_kargs", None) is None:
+            mdl, m, n = self.model, self.model.m, self.model.n
+            p = len(mdl.link_model.param_names)
+            self._kargs = (self.link.kargs,
+                           (mdl.bias_params(), mdl.null_vector, np.ascontiguousarray(mdl.jj, dtype=float),
+                            mdl.r_a, self.s2, self.s3),
+                           (self.kf, self.kl, float(self.kf1), float(self.kf2), self.gamma1, self.gamma2,
+                            np.ascontiguousarray(self.a0)))
+            sizes = {"yd": (n, p), "ydd": (n, p), "e": n, "ef": n, "phr": p, "ph1_dot": 2 * m,
+                     "eps_d0": 2 * m, "eps_d1": 2 * m, "eps_d2": 2 * m}
+            self._outs = tuple(np.zeros(sizes.get(k, m)) for k in K.OUT_NAMES)
+            self._xdot = np.zeros(self.layout.size)
+            lin = {name: (ad, bd) for _, ad, bd, name in self._linear}
+            self._zoh = tuple(np.ascontiguousarray(v) for nm in ("w", "eps0", "eps1", "eps2", "v0")
+                              for v in lin[nm])
+        return self._kargs
+
     def first_step(self, d, e, ef, phr, ph1, l, th, e02, e12, e22):
-        """u_L (3.48) and the pieces of the first backstepping step. Complex-safe."""
-        lk, m = self.link, self.model.m
-        f_d, f0 = self.desired_tension(d, e, ef, phr)
-        g = self.s2 + 3.0 * self.s3 * l * l
-        ft = (self.s2 + self.s3 * l * l) * l
-        eta_f = ft - f_d
-        ra = self.model.r_a
-        c1 = g * (self.model.jj @ (d[1] + lk.a1 * e + lk.a2 * ef) + ra * e02) - f0
-        c2 = -g * ra * (e12 + th)
-        w1phi = ph1[:m] * c1 + ph1[m:] * c2
-        u_l = (-self.kf * eta_f - w1phi + g * ra * ra * e22) / (g * ra)
-        return u_l, eta_f, c1, c2, g, f_d
+        """u_L (3.48) and the pieces of the first backstepping step (`first_step_into`).
+        Complex-safe: returns (u_L, eta_f, c1, c2, G, f_d)."""
+        lk, mdl, law = self._kernel_args()
+        dt, args = promote(d, e, ef, phr, ph1, l, th, e02, e12, e22)
+        m = self.model.m
+        outs = tuple(np.empty(m, dtype=dt) for _ in range(6))
+        K.first_step_into(lk, mdl, self.kf, *args, *outs)
+        return outs
 
     def _args(self, t, xc, meas):
         xs = self.layout.split(xc)
@@ -154,111 +171,41 @@ class PSFB(AdaptiveLinkLaw):
                     e02=xs["eps0"][m:], e12=xs["eps1"][m:], e22=xs["eps2"][m:])
         return xs, d, yd, ydd, args
 
-    def eps_dot(self, xs, theta, tension):
-        m = self.model.m
-        e0, e1, e2 = xs["eps0"], xs["eps1"], xs["eps2"]
-        d0 = self.a0 @ e0 + np.concatenate([self.kf1 * theta, self.kf2 * theta])
-        d1 = self.a0 @ e1 + np.concatenate([theta, np.zeros(m)])
-        d2 = self.a0 @ e2 + np.concatenate([np.zeros(m), tension])
-        return d0, d1, d2
+    def _eval_kernel(self, t, xc, meas, reference):
+        lk, mdl, law = self._kernel_args()
+        d = self.traj.eval(t, 4)
+        xc = np.ascontiguousarray(xc, dtype=float)
+        K.psfb_eval(d, xc, np.asarray(meas.q, dtype=float), np.asarray(meas.theta, dtype=float),
+                    np.asarray(meas.tension, dtype=float), self.yd0e0, lk, mdl, law, bool(reference),
+                    self._outs, self._xdot)
+        return d, xc
 
     def evaluate(self, t, xc, meas, reference: bool | None = None):
-        """Everything the law computes at one instant (u = tau_a and the signals).
+        """Everything the law computes at one instant (u = tau_a and the signals): `psfb_eval`.
 
         The derivatives of u_L (D and U_k of docs/psfb.md (S2.1)) come from the hand-coded
         `_derivs_fast` unless `reference` (or self.reference) asks for the complex-step
         `_derivs_reference`; tests/test_psfb.py checks that both agree."""
-        m, ra = self.model.m, self.model.r_a
-        xs, d, yd, ydd, args = self._args(t, xc, meas)
-        d0, d1, d2 = self.eps_dot(xs, args["th"], np.asarray(meas.tension, float))
         use_ref = self.reference if reference is None else reference
-        derivs = self._derivs_reference if use_ref else self._derivs_fast
-        (u_l, eta_f, c1, c2, g, f_d), dd, uk = derivs(args, d, ydd, (d0, d1, d2))
-        ph1_dot = self.gamma1 * np.concatenate([c1 * eta_f, c2 * eta_f])
-        v01, v02 = xs["v0"][:m], xs["v0"][m:]
-        omega2 = -self.kf2 * v01 - uk - dd * args["e02"]
-        w2a = dd * (args["e12"] + args["th"])
-        w2b = -dd * (v02 - ra * args["e22"])
-        ph2 = xs["phi2"]
-        eta_l = v02 - u_l
-        tau = -self.kl * eta_l - omega2 - (ph2[:m] * w2a + ph2[m:] * w2b) - g * ra * eta_f
-        return dict(xs=xs, d=d, yd=yd, ydd=ydd, args=args, u_l=u_l, eta_f=eta_f, eta_l=eta_l,
-                    c1=c1, c2=c2, g=g, f_d=f_d, dd=dd, omega2=omega2, w2a=w2a, w2b=w2b,
-                    ph1_dot=ph1_dot, eps_dot=(d0, d1, d2), tau=tau)
+        d, xc = self._eval_kernel(t, xc, meas, use_ref)
+        ev = {k: v.copy() for k, v in zip(K.OUT_NAMES, self._outs)}
+        m = self.model.m
+        xs = self.layout.split(xc.copy())
+        ev.update(xs=xs, d=d, eps_dot=(ev.pop("eps_d0"), ev.pop("eps_d1"), ev.pop("eps_d2")),
+                  xdot=self._xdot.copy(),
+                  args=dict(d=d[:4], e=ev["e"], ef=ev["ef"], phr=ev["phr"], ph1=xs["phi1"], l=ev["l"],
+                            th=np.asarray(meas.theta, float), e02=xs["eps0"][m:], e12=xs["eps1"][m:],
+                            e22=xs["eps2"][m:]))
+        return ev
 
-    def _known_direction(self, args, d, eps_dot, c1, c2, eta_f):
-        lk, m = self.link, self.model.m
-        e, ef = args["e"], args["ef"]
-        d0, d1, d2 = eps_dot
-        return {"d": d[1:5], "e": -lk.a1 * e - lk.a2 * ef, "ef": -lk.a3 * ef + lk.a2 * e,
-                "ph1": self.gamma1 * np.concatenate([c1 * eta_f, c2 * eta_f]),
-                "l": self.model.jj @ (d[1] + lk.a1 * e + lk.a2 * ef),
-                "e02": d0[m:], "e12": d1[m:], "e22": d2[m:]}
-
-    def _derivs_reference(self, args, d, ydd, eps_dot):
-        """D and U_k by two complex steps of first_step (exact to rounding)."""
-        m, ra = self.model.m, self.model.r_a
-        base, du = complex_step(self.first_step, args, {"l": ra, "th": np.ones(m)}, CS_H)
-        u_l, eta_f, c1, c2, g, f_d = base
-        _, dk = complex_step(self.first_step, args,
-                             self._known_direction(args, d, eps_dot, c1, c2, eta_f), CS_H)
-        return base, du[0], dk[0]
-
-    def _derivs_fast(self, args, d, ydd, eps_dot):
-        """The same D and U_k written out by hand (docs/psfb.md, Sec. 5.1), real arithmetic."""
-        lk, mdl = self.link, self.model
-        m, ra, jj, pinv, nb = mdl.m, mdl.r_a, mdl.jj, self.jj_t_pinv, mdl.null_vector
-        lm = mdl.link_model
-        e, ef, phr, l, th = args["e"], args["ef"], args["phr"], args["l"], args["th"]
-        e02, e12, e22 = args["e02"], args["e12"], args["e22"]
-        yd = lm.regressor(d[0], d[1], d[2])
-        # Y_d'' by complex step of the hand-coded Y_d' along t (tiny function)
-        yddd = np.imag(lm.regressor_dot(*(d[:4] + 1j * CS_H * d[1:5]))) / CS_H
-        de = -lk.a1 * e - lk.a2 * ef                     # known parts of e', e_f'
-        def_ = -lk.a3 * ef + lk.a2 * e
-        kks = lk.k * lk.ks
-        a = pinv @ (-yd @ phr + kks * ef - lk.ks * e)
-        a0 = pinv @ (-ydd @ phr + kks * def_ - lk.ks * de)          # known a'
-        da0 = pinv @ (-yddd @ phr + kks * (-lk.a3 * def_ + lk.a2 * de)
-                      - lk.ks * (-lk.a1 * de - lk.a2 * def_))        # known a'' along known
-        lam, sm = mdl.bias_terms(a)
-        w = mdl.bias_smoothing_n
-        grad = -sm[1:] / nb
-        f_d = a + lam * nb
-        f0 = a0 + nb * (grad @ a0)
-        dx = np.concatenate(([0.0], -a0 / nb))
-        dsm = sm * (dx - sm @ dx) / w
-        dgrad = -dsm[1:] / nb
-        df0 = da0 + nb * (dgrad @ a0 + grad @ da0)
-        g = self.s2 + 3.0 * self.s3 * l * l
-        gp = 6.0 * self.s3 * l
-        ft = (self.s2 + self.s3 * l * l) * l
-        eta_f = ft - f_d
-        v = jj @ (d[1] + lk.a1 * e + lk.a2 * ef)
-        c1 = g * (v + ra * e02) - f0
-        c2 = -g * ra * (e12 + th)
-        jh, bh = args["ph1"][:m], args["ph1"][m:]
-        gr = g * ra
-        num = -self.kf * eta_f - jh * c1 - bh * c2 + g * ra * ra * e22
-        u_l = num / gr
-        # D = R_a du_L/dl + du_L/dtheta (both diagonal)
-        dnum_dl = (-self.kf * g - jh * gp * (v + ra * e02) + bh * gp * ra * (e12 + th)
-                   + gp * ra * ra * e22)
-        dd = ra * (dnum_dl / gr - u_l * gp / g) + bh
-        # U_k: derivative along the measurable direction
-        d0, d1, d2 = eps_dot
-        de02, de12, de22 = d0[m:], d1[m:], d2[m:]
-        dg = gp * v
-        deta_f = g * v - f0
-        dv = jj @ (d[2] + lk.a1 * de + lk.a2 * def_)
-        dc1 = dg * (v + ra * e02) + g * (dv + ra * de02) - df0
-        dc2 = -ra * (dg * (e12 + th) + g * de12)
-        djh = self.gamma1[:m] * c1 * eta_f
-        dbh = self.gamma1[m:] * c2 * eta_f
-        dnum = (-self.kf * deta_f - djh * c1 - jh * dc1 - dbh * c2 - bh * dc2
-                + ra * ra * (dg * e22 + g * de22))
-        uk = dnum / gr - u_l * dg / g
-        return (u_l, eta_f, c1, c2, g, f_d), dd, uk
+    def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
+        if self.xc is None:
+            self.reset(meas)
+        lk, mdl, law = self._kernel_args()
+        K.psfb_step(float(t), self.xc, np.asarray(meas.q, dtype=float), np.asarray(meas.theta, dtype=float),
+                    np.asarray(meas.tension, dtype=float), self.yd0e0, lk, mdl, law, bool(self.reference),
+                    self._outs, self._xdot, self._zoh, self.period_s, self.traj.params())
+        return TendonCommand(tau=self._outs[K.O_TAU].copy())
 
     # ------------------------------------------------------------------ ContinuousLaw
     def initial_state(self, t0, meas: TendonMeasurement) -> np.ndarray:
@@ -279,34 +226,26 @@ class PSFB(AdaptiveLinkLaw):
         xs["phi2"][:] = self.phi2_0
         return x
 
-    def deriv_from(self, ev, meas, u) -> np.ndarray:
-        lk, m = self.link, self.model.m
-        xs, args = ev["xs"], ev["args"]
-        e, ef = args["e"], args["ef"]
-        out = self.layout.zeros()
-        o = self.layout.split(out)
-        o["w"][:], o["I1"][:], o["I2"][:] = lk.rates(xs["w"], e, ef, ev["yd"], ev["ydd"])
-        d0, d1, d2 = ev["eps_dot"]
-        o["eps0"][:], o["eps1"][:], o["eps2"][:] = d0, d1, d2
-        o["v0"][:] = self.a0 @ xs["v0"] + np.concatenate([np.zeros(m), u])
-        o["phi1"][:] = ev["ph1_dot"]
-        o["phi2"][:] = self.gamma2 * np.concatenate([ev["w2a"] * ev["eta_l"], ev["w2b"] * ev["eta_l"]])
-        return out
-
     def output(self, t, xc, meas):
-        return self.evaluate(t, xc, meas)["tau"]
+        self._eval_kernel(t, xc, meas, self.reference)
+        return self._outs[K.O_TAU].copy()
 
     def deriv(self, t, xc, meas, u):
-        return self.deriv_from(self.evaluate(t, xc, meas), meas, u)
+        """x_c' for an applied u (v_0' = A_0 v_0 + [0; u] (3.30)); the kernel's own is for u = tau."""
+        self._eval_kernel(t, xc, meas, self.reference)
+        xdot = self._xdot.copy()
+        sl = self.layout.slices["v0"]
+        xdot[sl.start + self.model.m:sl.stop] += np.asarray(u, dtype=float) - self._outs[K.O_TAU]
+        return xdot
 
     def dynamics(self, t, xc, meas):
-        ev = self.evaluate(t, xc, meas)
-        self.last = ev
-        return ev["tau"], self.deriv_from(ev, meas, ev["tau"])
+        self._eval_kernel(t, xc, meas, self.reference)
+        self.last = {"e": self._outs[K.O_E].copy()}
+        return self._outs[K.O_TAU].copy(), self._xdot.copy()
 
     def linear_input(self, name, t, xc, meas, u):
         if name == "w":
-            return self.last["args"]["e"]
+            return self.last["e"]
         if name in ("eps0", "eps1"):
             return np.asarray(meas.theta, float)
         if name == "eps2":
