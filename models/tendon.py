@@ -108,9 +108,12 @@ class PlanarTwoLink(LinkModel):
 
 def _call_regressor(model, fn, *vectors):
     """Run a regressor kernel on vectors promoted to one dtype (float64 or complex128)."""
-    cplx = any(np.iscomplexobj(v) for v in vectors)
-    dt = np.complex128 if cplx else np.float64
-    args = [np.ascontiguousarray(v, dtype=dt) for v in vectors]
+    if all(type(v) is np.ndarray and v.dtype == np.float64 for v in vectors):
+        dt, args = np.float64, vectors                  # the hot path: real, already arrays
+    else:
+        cplx = any(np.iscomplexobj(v) for v in vectors)
+        dt = np.complex128 if cplx else np.float64
+        args = [np.ascontiguousarray(v, dtype=dt) for v in vectors]
     out = np.empty((model.n, len(model.param_names)), dtype=dt)
     return fn(model.code, *args, out)
 
