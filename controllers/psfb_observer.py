@@ -40,14 +40,329 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import register
-from controllers.continuous import StateLayout, complex_step
+from controllers.base import bias_terms_into, register
+from controllers.continuous import StateLayout
+from controllers.link_kernels import (desired_tension_into, link_rates_into, link_tension_into,
+                                      phi_hat_into, promote)
 from controllers.psfb import AdaptiveLinkLaw
-from models.signals import TendonMeasurement
-from models.tendon import tendon_elongation
+from models.jit import kernel, register_warmup
+from models.signals import TendonCommand, TendonMeasurement
+from models.tendon import regressor_dot_into, regressor_into, tendon_inverse_into
+from models.trajectory import sine_ramp_rows
 from models.validate import as_float, as_vector, gain
 
 CS_H = 1e-30
+
+# ---------------------------------------------------------------------------- kernels
+# Arguments shared by the kernels below (built once by PSFBObserver._kernel_args):
+#   lk      LinkFilterAdaptation.kargs (controllers/link_kernels.py)
+#   bias    [f_b, f_min, width], nb: null vector n_b (m)
+#   jj      J_j (m, n) C-contiguous, ra: R_a (m), s2, s3: tendon curve (5.1) (m)
+#   lp      (k_f (m), k_n3 ||J_j||_2^2, k_n2, k_b (m), k_n4, J_hat (m), B_hat (m))
+# d: trajectory rows [q_d, q_d', ..] (at least 4 rows; 5 where a direction along t is taken).
+# Everything marked type-generic runs on float64 and complex128 from this one source.
+
+
+@kernel
+def obs_f1_into(lk, bias, nb, d, e, ef, phr, out):
+    """F_1 (m x n) of f_d' = F_0 + F_1 eta, in closed form (type-generic):
+    a = [J_j^T]^+(-Y_d phi_hat + K_s (k e_f - e)), a' = a'_0 + A_1 eta with
+    A_1 = [J_j^T]^+(-Y_d Gamma Y_d^T - K_s (diag(k^2) + I)); f_d = a + lambda(a) n_b,
+    so F_1 = A_1 + n_b (grad lambda)^T A_1, grad lambda = -s[1:] / n_b."""
+    k, ks, gamma, pinv = lk[4], lk[5], lk[6], lk[8]
+    n, p = e.shape[0], phr.shape[0]
+    m = nb.shape[0]
+    dt = e.dtype
+    yd = np.empty((n, p), dtype=dt)
+    regressor_into(lk[0], d[0], d[1], d[2], yd)
+    a = np.zeros(m, dtype=dt)           # zeros: link_tension_into reads out[0] for its dtype
+    link_tension_into(lk, e, ef, yd, phr, np.zeros(n, dtype=dt), a)
+    s = np.empty(m + 1, dtype=dt)
+    bias_terms_into(bias, nb, a, s)
+    inner = np.empty((n, n), dtype=dt)
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0 * e[0]
+            for c in range(p):
+                acc = acc + yd[i, c] * gamma[c] * yd[j, c]
+            inner[i, j] = -acc - (k[j] ** 2 * ks[i, j] + ks[i, j])
+    for r in range(m):
+        for j in range(n):
+            acc = 0.0 * e[0]
+            for i in range(n):
+                acc = acc + pinv[r, i] * inner[i, j]
+            out[r, j] = acc
+    for j in range(n):
+        ga = 0.0 * e[0]
+        for r in range(m):
+            ga = ga + (-s[r + 1] / nb[r]) * out[r, j]
+        for r in range(m):
+            out[r, j] = out[r, j] + nb[r] * ga
+    return out
+
+
+@kernel
+def obs_omega1_into(lk, bias, nb, jj, s2, s3, d, e, ef, phr, l, out):
+    """Omega_1 = -G J_j - F_1 (m x n) of (3.77), G = diag(s2 + 3 s3 l^2). Type-generic."""
+    obs_f1_into(lk, bias, nb, d, e, ef, phr, out)
+    m, n = out.shape
+    for r in range(m):
+        g = s2[r] + 3.0 * s3[r] * l[r] * l[r]
+        for c in range(n):
+            out[r, c] = -g * jj[r, c] - out[r, c]
+    return out
+
+
+@kernel
+def obs_first_step(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, x2d, eta_f, g, omega0, kf, f_d):
+    """x2d (3.80) and the pieces of the first step into (x2d, eta_f, G, Omega_0, K_f, f_d), all
+    (m,), of the inputs' dtype (type-generic: float64 or complex128):
+        eta_f = f_t(l) - f_d,  Omega_0 = G J_j (q_d' + a1 e + a2 e_f) - F_0,
+        K_f = k_f + k_n3 ||J_j||_2^2 + k_n2 ||Omega_1||_F^2,  x2d = (-K_f eta_f - Omega_0)/(G R_a)."""
+    kf0, kfc, kn2 = lp[0], lp[1], lp[2]
+    a1, a2 = lk[1], lk[2]
+    n, m, p = e.shape[0], ra.shape[0], phr.shape[0]
+    dt = e.dtype
+    f0 = np.zeros(m, dtype=dt)          # zeros: desired_tension_into reads out[0] for its dtype
+    for r in range(m):
+        f_d[r] = 0.0
+    desired_tension_into(lk, bias, nb, d, e, ef, phr, np.empty((n, p), dtype=dt),
+                         np.empty((n, p), dtype=dt), np.zeros(2 * n + m, dtype=dt),
+                         np.empty(m + 1, dtype=dt), f_d, f0)
+    v = np.empty(n, dtype=dt)
+    for i in range(n):
+        v[i] = d[1, i] + a1[i] * e[i] + a2[i] * ef[i]
+    nrm = 0.0 * e[0]
+    if kn2 != 0.0:
+        om1 = np.empty((m, n), dtype=dt)
+        obs_omega1_into(lk, bias, nb, jj, s2, s3, d, e, ef, phr, l, om1)
+        for r in range(m):
+            for c in range(n):
+                nrm = nrm + om1[r, c] * om1[r, c]          # ||Omega_1||_F^2, analytic
+    for r in range(m):
+        lr = l[r]
+        g[r] = s2[r] + 3.0 * s3[r] * lr * lr
+        eta_f[r] = (s2[r] + s3[r] * lr * lr) * lr - f_d[r]
+        acc = 0.0 * e[0]
+        for i in range(n):
+            acc = acc + jj[r, i] * v[i]
+        omega0[r] = g[r] * acc - f0[r]
+        kfr = kf0[r] + kfc + 0.0 * e[0]
+        if kn2 != 0.0:
+            kfr = kfr + kn2 * nrm
+        kf[r] = kfr
+        x2d[r] = (-kfr * eta_f[r] - omega0[r]) / (g[r] * ra[r])
+
+
+@kernel
+def obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, vef, vphr, vl, h, re, der):
+    """One complex step of obs_first_step at the real point (d, e, e_f, phi_hat_r, l) along
+    the real direction (vd, ve, vef, vphr, vl): re = (x2d, eta_f, G, Omega_0, K_f, f_d) (real
+    parts, each (m,)), der = d x2d / ds = Im x2d(x + i h v) / h."""
+    n, m, p = e.shape[0], ra.shape[0], phr.shape[0]
+    zd = np.empty((4, n), dtype=np.complex128)
+    for k in range(4):
+        for i in range(n):
+            zd[k, i] = complex(d[k, i], h * vd[k, i])
+    ze = np.empty(n, dtype=np.complex128)
+    zef = np.empty(n, dtype=np.complex128)
+    for i in range(n):
+        ze[i] = complex(e[i], h * ve[i])
+        zef[i] = complex(ef[i], h * vef[i])
+    zphr = np.empty(p, dtype=np.complex128)
+    for j in range(p):
+        zphr[j] = complex(phr[j], h * vphr[j])
+    zl = np.empty(m, dtype=np.complex128)
+    for r in range(m):
+        zl[r] = complex(l[r], h * vl[r])
+    co = np.zeros((6, m), dtype=np.complex128)
+    obs_first_step(lk, bias, nb, jj, ra, s2, s3, lp, zd, ze, zef, zphr, zl,
+                   co[0], co[1], co[2], co[3], co[4], co[5])
+    for k in range(6):
+        for r in range(m):
+            re[k][r] = co[k, r].real
+    for r in range(m):
+        der[r] = co[0, r].imag / h
+
+
+@kernel
+def obs_args_into(lk, s2, s3, d, xc, q, ft, yd0e0, e, ef, yd, ydd, phr, l):
+    """The arguments of the first step at one instant: e = q_d - q, e_f = w - k e (3.100),
+    Y_d, Y_d', phi_hat_r (3.102), and l, the taut-branch inverse of (5.1) at the measured
+    tension. xc = [w, I_1, I_2, x2_hat]."""
+    n, p = q.shape[0], phr.shape[0]
+    k = lk[4]
+    for i in range(n):
+        e[i] = d[0, i] - q[i]
+        ef[i] = xc[i] - k[i] * e[i]
+    regressor_into(lk[0], d[0], d[1], d[2], yd)
+    regressor_dot_into(lk[0], d[0], d[1], d[2], d[3], ydd)
+    phi_hat_into(lk, xc[n:n + p], xc[n + p:n + 2 * p], yd0e0, yd, e, phr)
+    tendon_inverse_into(ft, s2, s3, l)
+
+
+@kernel
+def obs_known_direction_into(lk, jj, d, e, ef, vd, ve, vef, vl):
+    """Known part of (d, e, e_f, l)' (the eta = 0 and x2 = 0 parts dropped; phi_hat_r' is
+    Gamma Y_d^T eta, all unknown): d' = d[1:5], e' = -a1 e - a2 e_f, e_f' = -a3 e_f + a2 e,
+    l' = J_j (q_d' + a1 e + a2 e_f). d needs 5 rows."""
+    a1, a2, a3 = lk[1], lk[2], lk[3]
+    n, m = e.shape[0], jj.shape[0]
+    for k in range(4):
+        for i in range(n):
+            vd[k, i] = d[k + 1, i]
+    v = np.empty(n)
+    for i in range(n):
+        ve[i] = -a1[i] * e[i] - a2[i] * ef[i]
+        vef[i] = -a3[i] * ef[i] + a2[i] * e[i]
+        v[i] = d[1, i] + a1[i] * e[i] + a2[i] * ef[i]
+    for r in range(m):
+        acc = 0.0
+        for i in range(n):
+            acc += jj[r, i] * v[i]
+        vl[r] = acc
+
+
+@kernel
+def obs_eta_direction_into(lk, jj, j, yd, ve, vef, vphr, vl):
+    """(e, e_f, phi_hat_r, l)' per unit eta_j: e' = eta - .., e_f' = -k eta + ..,
+    phi_hat_r' = Gamma Y_d^T eta, l' = J_j q' + .. = -J_j eta + .."""
+    k, gamma = lk[4], lk[6]
+    n, p = yd.shape
+    m = jj.shape[0]
+    for i in range(n):
+        ve[i] = 1.0 if i == j else 0.0
+        vef[i] = -k[i] * ve[i]
+    for c in range(p):
+        vphr[c] = gamma[c] * yd[j, c]
+    for r in range(m):
+        vl[r] = -jj[r, j]
+
+
+@kernel
+def obs_x2d_l_jacobian_into(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, full, out):
+    """X_l = d x2d / d l (m x m) by complex step of obs_first_step: one step along ones when
+    x2d_i depends on l_i only (k_n2 = 0; full False), else one step per column."""
+    n, m, p = e.shape[0], ra.shape[0], phr.shape[0]
+    vd = np.zeros((4, n))
+    ve = np.zeros(n)
+    vphr = np.zeros(p)
+    vl = np.zeros(m)
+    re = (np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m))
+    der = np.empty(m)
+    for r in range(m):
+        for c in range(m):
+            out[r, c] = 0.0
+    if not full:
+        vl[:] = 1.0
+        obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, ve, vphr, vl, CS_H, re, der)
+        for r in range(m):
+            out[r, r] = der[r]
+        return out
+    for c in range(m):
+        vl[:] = 0.0
+        vl[c] = 1.0
+        obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, ve, vphr, vl, CS_H, re, der)
+        for r in range(m):
+            out[r, c] = der[r]
+    return out
+
+
+@kernel
+def obs_eval(d, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, u, outs, xdot):
+    """Everything PSFBObserver computes at one instant (module docstring) from the trajectory
+    rows d = [q_d .. q_d^(4)], x_c = [w, I_1, I_2, x2_hat] and the measured (q, f_t): the
+    signals into outs = (e, ef, phr, yd, ydd, l, x2d, eta_f, g, omega0, kf, f_d, x2d_known,
+    omega6, omega7, eta_b, obs0, omega5, kb, tau) and x_c' into xdot, with the applied torque
+    u in (3.83) (u of size 0: u = tau). X_0, X_eta, X_l by complex steps of obs_first_step."""
+    (e, ef, phr, yd, ydd, l, x2d, eta_f, g, omega0, kf, f_d, x0, omega6, omega7, eta_b, obs0,
+     omega5, kb, tau) = outs
+    kn2, kb0, kn4, jv, bv = lp[2], lp[3], lp[4], lp[5], lp[6]
+    n, m, p = q.shape[0], ra.shape[0], phr.shape[0]
+    o_x2 = n + 2 * p
+    xdot[:] = 0.0                       # link_rates_into reads its outputs' first entry
+    obs_args_into(lk, s2, s3, d, xc, q, ft, yd0e0, e, ef, yd, ydd, phr, l)
+    # the first step and X_0 (known direction) in one complex step
+    vd = np.empty((4, n))
+    ve = np.empty(n)
+    vef = np.empty(n)
+    vphr = np.zeros(p)
+    vl = np.empty(m)
+    obs_known_direction_into(lk, jj, d, e, ef, vd, ve, vef, vl)
+    obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, vef, vphr, vl, CS_H,
+           (x2d, eta_f, g, omega0, kf, f_d), x0)
+    # X_eta column by column: Omega_6 = -X_eta (3.85)
+    re = (np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m))
+    der = np.empty(m)
+    vd[:, :] = 0.0
+    for j in range(n):
+        obs_eta_direction_into(lk, jj, j, yd, ve, vef, vphr, vl)
+        obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, vef, vphr, vl, CS_H, re, der)
+        for r in range(m):
+            omega6[r, j] = -der[r]
+    # Omega_7 = -X_l R_a
+    obs_x2d_l_jacobian_into(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, kn2 != 0.0, omega7)
+    for r in range(m):
+        for c in range(m):
+            omega7[r, c] = -omega7[r, c] * ra[c]
+    # observer (3.83) and second step (3.86), (3.87)
+    x2h = xc[o_x2:o_x2 + m]
+    for r in range(m):
+        eta_b[r] = x2h[r] - x2d[r]                                  # (3.78)
+    s6 = 0.0
+    for r in range(m):
+        for c in range(n):
+            s6 += omega6[r, c] * omega6[r, c]
+    for r in range(m):
+        gra = g[r] * ra[r]
+        acc = 0.0
+        for c in range(m):
+            acc += omega7[c, r] * eta_b[c]                          # Omega_7^T eta_b
+        obs0[r] = (-bv[r] * x2h[r] - ra[r] * ft[r]) / jv[r] + gra * eta_f[r] + acc
+        omega5[r] = obs0[r] - x0[r]
+        kb[r] = kb0[r] + kn4 * s6
+    for r in range(m):
+        acc = 0.0
+        for c in range(m):
+            acc += omega7[r, c] * x2h[c]
+        tau[r] = jv[r] * (-kb[r] * eta_b[r] - omega5[r] - acc - g[r] * ra[r] * eta_f[r])   # (3.86)
+    link_rates_into(lk, xc[:n], e, ef, yd, ydd, xdot[:n], xdot[n:n + p], xdot[n + p:o_x2])
+    uu = tau if u.shape[0] == 0 else u
+    for r in range(m):
+        xdot[o_x2 + r] = uu[r] / jv[r] + obs0[r]                   # (3.83)
+
+
+@kernel
+def obs_step(t, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, outs, xdot, zoh, period_s, tp):
+    """One sampled period: trajectory rows (sine_ramp_rows), obs_eval with u = tau, then the
+    ContinuousLaw rule in place: w by its exact ZOH (e held), I_1, I_2, x2_hat by the forward
+    rectangle."""
+    n = q.shape[0]
+    d = np.empty((5, n))
+    sine_ramp_rows(t, 4, tp[0], tp[1], tp[2], tp[3], tp[4], tp[5], tp[6], d)
+    obs_eval(d, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, np.empty(0), outs, xdot)
+    ad_w, bd_w = zoh
+    e = outs[0]
+    new_w = np.empty(n)
+    for i in range(n):
+        a = 0.0
+        b = 0.0
+        for j in range(n):
+            a += ad_w[i, j] * xc[j]
+            b += bd_w[i, j] * e[j]
+        new_w[i] = a + b
+    for i in range(xc.shape[0]):
+        xc[i] = xc[i] + period_s * xdot[i]
+    xc[:n] = new_w
+
+
+_OUT_NAMES = ("e", "ef", "phr", "yd", "ydd", "l", "x2d", "eta_f", "g", "omega0", "kf", "f_d",
+              "x2d_known", "omega6", "omega7", "eta_b", "obs0", "omega5", "kb", "tau")
+
+
+def _out_arrays(n, m, p):
+    shapes = (n, n, p, (n, p), (n, p), m, m, m, m, m, m, m, m, (m, n), (m, m), m, m, m, m, m)
+    return tuple(np.zeros(s) for s in shapes)
 
 
 @register("psfb-observer")
@@ -74,100 +389,111 @@ class PSFBObserver(AdaptiveLinkLaw):
         self.jj_norm2 = float(np.linalg.norm(model.jj, 2) ** 2)      # lambda_max(J_j^T)^2 of (3.81)
         self.layout = StateLayout([("w", n), ("I1", p), ("I2", p), ("x2_hat", m)])
         self.declare_link_filter()
-        self.last: dict = {}
+        self._kargs = None
+
+    # ------------------------------------------------------------------ kernel arguments
+    def _kernel_args(self):
+        """(lk, bias, nb, jj, ra, s2, s3, lp): the arguments of every kernel above that do not
+        change from period to period."""
+        if self._kargs is None:
+            mdl, n, m = self.model, self.model.n, self.model.m
+            p = len(mdl.link_model.param_names)
+            c = np.ascontiguousarray
+            lp = (c(self.kf, dtype=float), float(self.kn3 * self.jj_norm2), float(self.kn2),
+                  c(self.kb, dtype=float), float(self.kn4), c(self.j, dtype=float), c(self.b, dtype=float))
+            self._kargs = (self.link.kargs, c(self._bias, dtype=float), c(mdl.null_vector, dtype=float),
+                           c(mdl.jj, dtype=float), c(mdl.r_a, dtype=float), c(self.s2, dtype=float),
+                           c(self.s3, dtype=float), lp)
+            self._outs = _out_arrays(n, m, p)
+            self._xdot = np.zeros(self.layout.size)
+            lin = {name: (ad, bd) for _, ad, bd, name in self._linear}
+            self._zoh = tuple(c(v, dtype=float) for v in lin["w"])
+        return self._kargs
 
     # ------------------------------------------------------------------ pieces (complex-safe)
     def f_d_eta_matrix_of(self, d, e, ef, phr):
-        """F_1 (m x n) of f_d' = F_0 + F_1 eta, in closed form:
-        a = [J_j^T]^+(-Y_d phi_hat + k K_s e_f - K_s e), a' = a'_0 + A_1 eta with
-        A_1 = [J_j^T]^+(-Y_d Gamma Y_d^T - diag(k^2 K_s + K_s)); f_d = a + lambda(a) n_b,
-        so F_1 = A_1 + n_b (grad lambda)^T A_1."""
-        lk, lm = self.link, self.model.link_model
-        yd = lm.regressor(d[0], d[1], d[2])
-        a = lk.desired_tension(e, ef, yd, phr)
-        a1 = self.jj_t_pinv @ (-(yd * lk.gamma) @ yd.T - np.diag(lk.k ** 2 * lk.ks + lk.ks))
-        return a1 + np.outer(self.model.null_vector, self.model.bias_gradient(a) @ a1)
+        """F_1 (m x n) of f_d' = F_0 + F_1 eta (obs_f1_into)."""
+        lk, bias, nb = self._kernel_args()[:3]
+        dt, (d, e, ef, phr) = promote(d, e, ef, phr)
+        return obs_f1_into(lk, bias, nb, d, e, ef, phr, np.empty((self.model.m, self.model.n), dtype=dt))
 
     def omega1_of(self, d, e, ef, phr, l):
-        """Omega_1 = -G J_j - F_1 (m x n) of (3.77)."""
-        g = self.s2 + 3.0 * self.s3 * l * l
-        return -g[:, None] * self.model.jj - self.f_d_eta_matrix_of(d, e, ef, phr)
+        """Omega_1 = -G J_j - F_1 (m x n) of (3.77) (obs_omega1_into)."""
+        lk, bias, nb, jj, ra, s2, s3, lp = self._kernel_args()
+        dt, (d, e, ef, phr, l) = promote(d, e, ef, phr, l)
+        return obs_omega1_into(lk, bias, nb, jj, s2, s3, d, e, ef, phr, l,
+                               np.empty((self.model.m, self.model.n), dtype=dt))
 
     def first_step(self, d, e, ef, phr, l):
-        """x2d (3.80) and the pieces of the first step: (x2d, eta_f, G, Omega_0, K_f, f_d)."""
-        lk = self.link
-        f_d, f0 = self.desired_tension(d, e, ef, phr)
-        g = self.s2 + 3.0 * self.s3 * l * l
-        eta_f = (self.s2 + self.s3 * l * l) * l - f_d
-        omega0 = g * (self.model.jj @ (d[1] + lk.a1 * e + lk.a2 * ef)) - f0
-        kf = self.kf + self.kn3 * self.jj_norm2
-        if self.kn2:
-            om1 = self.omega1_of(d, e, ef, phr, l)
-            kf = kf + self.kn2 * np.sum(om1 * om1)          # ||Omega_1||_F^2, analytic
-        x2d = (-kf * eta_f - omega0) / (g * self.model.r_a)
-        return x2d, eta_f, g, omega0, kf, f_d
+        """x2d (3.80) and the pieces of the first step: (x2d, eta_f, G, Omega_0, K_f, f_d)
+        (obs_first_step, float or complex)."""
+        args = self._kernel_args()
+        dt, (d, e, ef, phr, l) = promote(d, e, ef, phr, l)
+        out = tuple(np.empty(self.model.m, dtype=dt) for _ in range(6))
+        obs_first_step(*args, d, e, ef, phr, l, *out)
+        return out
 
     def _args(self, t, xc, meas):
-        xs = self.layout.split(xc)
-        d, yd, ydd = self._traj(t)
-        e = d[0] - np.asarray(meas.q, float)
-        ef = xs["w"] - self.link.k * e
-        phr = self.phi_hat_r(e, yd, xs)
-        l = tendon_elongation(meas.tension, self.s2, self.s3)
-        return xs, d, yd, ydd, dict(d=d[:4], e=e, ef=ef, phr=phr, l=l)
+        """(xs, d, Y_d, Y_d', args) with args = {d: rows 0..3, e, ef, phr, l} (obs_args_into)."""
+        lk, bias, nb, jj, ra, s2, s3, lp = self._kernel_args()
+        n, m = self.model.n, self.model.m
+        p = len(self.model.link_model.param_names)
+        d = self.traj.eval(t, 4)
+        xc = np.ascontiguousarray(xc, dtype=float)
+        e, ef, phr, l = np.empty(n), np.empty(n), np.empty(p), np.empty(m)
+        yd, ydd = np.empty((n, p)), np.empty((n, p))
+        obs_args_into(lk, s2, s3, d, xc, np.ascontiguousarray(meas.q, dtype=float),
+                      np.ascontiguousarray(meas.tension, dtype=float), self.yd0e0, e, ef, yd, ydd, phr, l)
+        return self.layout.split(xc), d, yd, ydd, dict(d=d[:4], e=e, ef=ef, phr=phr, l=l)
 
     def known_direction(self, d, args):
-        """Known part of (d, e, e_f, phi_hat_r, l)' (eta = 0 and x2 = 0 parts dropped)."""
-        lk = self.link
-        e, ef = args["e"], args["ef"]
-        return {"d": d[1:5], "e": -lk.a1 * e - lk.a2 * ef, "ef": -lk.a3 * ef + lk.a2 * e,
-                "l": self.model.jj @ (d[1] + lk.a1 * e + lk.a2 * ef)}
+        """Known part of (d, e, e_f, phi_hat_r, l)' (obs_known_direction_into)."""
+        lk, jj = self.link.kargs, self._kernel_args()[3]
+        n, m = self.model.n, self.model.m
+        vd, ve, vef, vl = np.empty((4, n)), np.empty(n), np.empty(n), np.empty(m)
+        obs_known_direction_into(lk, jj, np.ascontiguousarray(d, dtype=float),
+                                 np.ascontiguousarray(args["e"], dtype=float),
+                                 np.ascontiguousarray(args["ef"], dtype=float), vd, ve, vef, vl)
+        return {"d": vd, "e": ve, "ef": vef, "l": vl}
 
     def eta_direction(self, j, yd):
-        """(e, e_f, phi_hat_r, l)' per unit eta_j: e' = eta - .., e_f' = -k eta + ..,
-        phi_hat_r' = Gamma Y_d^T eta, l' = J_j q' + .. = -J_j eta + .."""
-        lk = self.link
-        ej = np.zeros(self.model.n)
-        ej[j] = 1.0
-        return {"e": ej, "ef": -lk.k * ej, "phr": lk.gamma * (yd.T @ ej), "l": -self.model.jj @ ej}
+        """(e, e_f, phi_hat_r, l)' per unit eta_j (obs_eta_direction_into)."""
+        lk, jj = self.link.kargs, self._kernel_args()[3]
+        n, m = self.model.n, self.model.m
+        ve, vef, vphr, vl = np.empty(n), np.empty(n), np.empty(yd.shape[1]), np.empty(m)
+        obs_eta_direction_into(lk, jj, int(j), np.ascontiguousarray(yd, dtype=float), ve, vef, vphr, vl)
+        return {"e": ve, "ef": vef, "phr": vphr, "l": vl}
 
     def x2d_l_jacobian(self, args, full: bool | None = None) -> np.ndarray:
         """X_l = d x2d / d l (m x m). Diagonal when k_n2 = 0 (one complex step along ones)."""
-        m = self.model.m
         if full is None:
             full = bool(self.kn2)
-        if not full:
-            _, dv = complex_step(self.first_step, args, {"l": np.ones(m)}, CS_H)
-            return np.diag(dv[0])
-        cols = []
-        for i in range(m):
-            v = np.zeros(m)
-            v[i] = 1.0
-            cols.append(complex_step(self.first_step, args, {"l": v}, CS_H)[1][0])
-        return np.stack(cols, axis=1)
+        ka = self._kernel_args()
+        c = lambda v: np.ascontiguousarray(v, dtype=float)            # noqa: E731
+        m = self.model.m
+        return obs_x2d_l_jacobian_into(*ka, c(args["d"]), c(args["e"]), c(args["ef"]), c(args["phr"]),
+                                       c(args["l"]), bool(full), np.empty((m, m)))
+
+    def _run(self, t, xc, meas, u=None):
+        """One obs_eval call into the preallocated outputs; returns xdot (a new array)."""
+        args = self._kernel_args()
+        xdot = np.zeros(self.layout.size)
+        uu = np.empty(0) if u is None else np.ascontiguousarray(u, dtype=float)
+        obs_eval(self.traj.eval(t, 4), np.ascontiguousarray(xc, dtype=float),
+                 np.ascontiguousarray(meas.q, dtype=float), np.ascontiguousarray(meas.tension, dtype=float),
+                 self.yd0e0, *args, uu, self._outs, xdot)
+        return xdot
 
     def evaluate(self, t, xc, meas):
-        """Everything the law computes at one instant (tau and the analysis signals)."""
-        n, ra = self.model.n, self.model.r_a
-        xs, d, yd, ydd, args = self._args(t, xc, meas)
-        (x2d, eta_f, g, omega0, kf, f_d), dk = complex_step(
-            self.first_step, args, self.known_direction(d, args), CS_H)
-        x0 = dk[0]
-        x_eta = np.stack([complex_step(self.first_step, args, self.eta_direction(j, yd), CS_H)[1][0]
-                          for j in range(n)], axis=1)
-        omega7 = -self.x2d_l_jacobian(args) * ra[None, :]
-        omega6 = -x_eta
-        x2h = xs["x2_hat"]
-        eta_b = x2h - x2d
-        ft = np.asarray(meas.tension, float)
-        gra = g * ra
-        obs0 = (-self.b * x2h - ra * ft) / self.j + gra * eta_f + omega7.T @ eta_b
-        omega5 = obs0 - x0
-        kb = self.kb + self.kn4 * np.sum(omega6 * omega6)
-        tau = self.j * (-kb * eta_b - omega5 - omega7 @ x2h - gra * eta_f)
-        return dict(xs=xs, d=d, yd=yd, ydd=ydd, args=args, x2d=x2d, eta_f=eta_f, eta_b=eta_b,
-                    g=g, omega0=omega0, omega5=omega5, omega6=omega6, omega7=omega7, x2d_known=x0,
-                    kf=kf, kb=kb, f_d=f_d, obs0=obs0, tau=tau)
+        """Everything the law computes at one instant (tau and the analysis signals): one
+        obs_eval call, returned as a dict of copies."""
+        xdot = self._run(t, xc, meas)
+        ev = {k: v.copy() for k, v in zip(_OUT_NAMES, self._outs)}
+        ev["xs"] = self.layout.split(np.array(xc, dtype=float))
+        ev["d"] = self.traj.eval(t, 4)
+        ev["args"] = dict(d=ev["d"][:4], e=ev.pop("e"), ef=ev.pop("ef"), phr=ev.pop("phr"), l=ev.pop("l"))
+        ev["xdot"] = xdot
+        return ev
 
     # ------------------------------------------------------------------ ContinuousLaw
     def initial_state(self, t0, meas: TendonMeasurement) -> np.ndarray:
@@ -181,29 +507,29 @@ class PSFBObserver(AdaptiveLinkLaw):
         xs["x2_hat"][:] = self.x2_hat0               # 0: the rig starts at rest
         return x
 
-    def deriv_from(self, ev, u) -> np.ndarray:
-        lk = self.link
-        xs, args = ev["xs"], ev["args"]
-        e, ef = args["e"], args["ef"]
-        out = self.layout.zeros()
-        o = self.layout.split(out)
-        o["w"][:], o["I1"][:], o["I2"][:] = lk.rates(xs["w"], e, ef, ev["yd"], ev["ydd"])
-        o["x2_hat"][:] = np.asarray(u, float) / self.j + ev["obs0"]          # (3.83)
-        return out
-
     def output(self, t, xc, meas):
-        return self.evaluate(t, xc, meas)["tau"]
+        self._run(t, xc, meas)
+        return self._outs[-1].copy()
 
     def deriv(self, t, xc, meas, u):
-        return self.deriv_from(self.evaluate(t, xc, meas), u)
+        return self._run(t, xc, meas, u)
 
     def dynamics(self, t, xc, meas):
-        ev = self.evaluate(t, xc, meas)
-        self.last = ev
-        return ev["tau"], self.deriv_from(ev, ev["tau"])
+        xdot = self._run(t, xc, meas)
+        return self._outs[-1].copy(), xdot
 
     def linear_input(self, name, t, xc, meas, u):
-        return self.last["args"]["e"]                # only "w" is declared linear
+        return self._outs[0].copy()                  # e of the last evaluation; only "w" is linear
+
+    def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
+        """Sampled law (module docstring): one obs_step call, x_c advanced in place."""
+        if self.xc is None:
+            self.reset(meas)
+        args = self._kernel_args()
+        obs_step(float(t), self.xc, np.ascontiguousarray(meas.q, dtype=float),
+                 np.ascontiguousarray(meas.tension, dtype=float), self.yd0e0, *args, self._outs,
+                 self._xdot, self._zoh, self.period_s, self.traj.params())
+        return TendonCommand(tau=self._outs[-1].copy())
 
     def signals(self, t, xc, meas):
         ev = self.evaluate(t, xc, meas)
@@ -273,3 +599,38 @@ class PSFBObserver(AdaptiveLinkLaw):
                      f"k_b > 0, min J^-1 B = {jb:.3g} > 0: "
                      f"{ok(gamma is not None and gamma > total and kfb > 0 and jb > 0)}")
         return lines
+
+
+def _warm():
+    """The observer's kernels on float64 and complex128 (synthetic 2-link, 4-tendon arrays of
+    the types PSFBObserver passes; no scipy, no config)."""
+    n, m, p = 2, 4, 5
+    f = np.ones
+    lk = (1, f(n), f(n), f(n), f(n), np.eye(n), f(p), f(p), np.full((m, n), 0.1), f(n), f(n))
+    jj = np.full((m, n), 0.01)
+    args = (lk, np.array([10.0, 1.0, 0.2]), f(m), jj, f(m), f(m) * 1e3, f(m) * 1e6)
+    for kn2 in (0.0, 1e-6):
+        lp = (f(m), 0.5, kn2, f(m), 1e-3, f(m) * 1e-4, f(m) * 1e-3)
+        xc = np.zeros(n + 2 * p + m)
+        tp = (np.full(n, 0.5), np.full(n, 0.5), np.full(n, 0.3), np.full(n, 3, dtype=np.int64),
+              np.zeros(n), np.zeros(n), np.zeros((n, 7, 19)))
+        outs = _out_arrays(n, m, p)
+        xdot = np.zeros(xc.shape[0])
+        obs_step(0.01, xc, np.zeros(n), np.full(m, 5.0), np.zeros(p), *args, lp, outs, xdot,
+                 (np.eye(n), np.eye(n)), 1e-3, tp)
+        d = np.full((5, n), 0.1)
+        obs_eval(d, xc, np.zeros(n), np.full(m, 5.0), np.zeros(p), *args, lp, np.ones(m), outs, xdot)
+        for dt in (np.float64, np.complex128):
+            e, ph, l = np.ones(n, dtype=dt), np.ones(p, dtype=dt), np.ones(m, dtype=dt)
+            dd = np.ones((4, n), dtype=dt)
+            out = tuple(np.empty(m, dtype=dt) for _ in range(6))
+            obs_first_step(*args, lp, dd, e, e, ph, l, *out)
+            obs_f1_into(lk, args[1], args[2], dd, e, e, ph, np.empty((m, n), dtype=dt))
+            obs_omega1_into(lk, args[1], args[2], jj, args[5], args[6], dd, e, e, ph, l,
+                            np.empty((m, n), dtype=dt))
+        obs_x2d_l_jacobian_into(*args, lp, np.ones((4, n)), f(n), f(n), f(p), f(m), True, np.empty((m, m)))
+        obs_known_direction_into(lk, jj, d, f(n), f(n), np.empty((4, n)), np.empty(n), np.empty(n), np.empty(m))
+        obs_eta_direction_into(lk, jj, 0, np.ones((n, p)), np.empty(n), np.empty(n), np.empty(p), np.empty(m))
+
+
+register_warmup("psfb-observer law", _warm)
