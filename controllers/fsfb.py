@@ -46,14 +46,289 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import register
-from controllers.continuous import ContinuousLaw, StateLayout, complex_step
+from controllers.base import add_bias_into, register
+from controllers.continuous import ContinuousLaw, StateLayout
+from controllers.link_kernels import promote
+from models.jit import kernel, register_warmup
 from models.signals import TendonCommand, TendonMeasurement
-from models.tendon import tendon_elongation
+from models.tendon import (ONE_LINK, regressor_dot_into, regressor_into, tendon_elongation,
+                           tendon_inverse_into)
+from models.trajectory import sine_ramp_rows
 from models.validate import ConfigError, as_float, as_vector, gain
 
 CS_H = 1e-30
 DEFAULT_VELOCITY_CUTOFF = 500.0
+
+# ---------------------------------------------------------------------------- kernels
+# Arguments shared by the kernels below (built once by FSFB._kernel_args):
+#   mdl = (code, pinv, jj, ra, s2, s3, bias, nb): link-model code, P = [J_j^T]^+ (m, n), J_j
+#         (m, n), R_a, tendon curve (5.1), [f_b, f_min, width], n_b
+#   fp  = (alpha (n), K_p (n), K_f (m), rho3^2/eps1, phi_hat (p))     first step
+#   sp  = (K_theta (m), rho4^2/eps2, B_hat (m), J_hat (m), w_c)        second step, filter
+# d: trajectory rows [q_d, q_d', ..] (4 rows; 5 where the direction along t is taken).
+# The pieces are type-generic (float64 and complex128 from this one source).
+
+
+@kernel
+def link_n_into(code, phi, jj, q, qd, ft, out):
+    """N = M^-1(J_j^T f_t + V_m q' + F_d q') (q'' = -N by (1.2), G = d_1 = 0), M (4.1),
+    V_m (4.2), F_d (4.3) of the planar two-link arm in closed form, or the one link
+    (M = p_1, V_m = 0). Type-generic."""
+    m = jj.shape[0]
+    if code == ONE_LINK:
+        acc = 0.0 * ft[0]
+        for r in range(m):
+            acc = acc + jj[r, 0] * ft[r]
+        out[0] = (acc + 0.0 + phi[1] * qd[0]) / phi[0]
+        return out
+    r0 = 0.0 * ft[0]
+    r1 = 0.0 * ft[0]
+    for r in range(m):
+        r0 = r0 + jj[r, 0] * ft[r]
+        r1 = r1 + jj[r, 1] * ft[r]
+    sn, cs = np.sin(q[1]), np.cos(q[1])
+    p1, p2, p3 = phi[0], phi[1], phi[2]
+    r0 = r0 + (-p3 * sn * qd[1] * qd[0] - p3 * sn * (qd[0] + qd[1]) * qd[1]) + phi[3] * qd[0]
+    r1 = r1 + p3 * sn * qd[0] * qd[0] + phi[4] * qd[1]
+    a, b = p1 + 2 * p3 * cs, p2 + p3 * cs
+    c, dd = b, p2 + 0.0 * cs
+    det = a * dd - b * c
+    out[0] = (dd * r0 - b * r1) / det
+    out[1] = (a * r1 - c * r0) / det
+    return out
+
+
+@kernel
+def bias_jac_times_into(nb, gb, v, out):
+    """B_b v = v + n_b (gb . v), B_b = d f_d / d a (gb = d lambda / d a)."""
+    acc = 0.0 * v[0] * gb[0]
+    for i in range(v.shape[0]):
+        acc = acc + gb[i] * v[i]
+    for i in range(v.shape[0]):
+        out[i] = v[i] + nb[i] * acc
+    return out
+
+
+@kernel
+def fsfb_omega2_into(mdl, kp, gb, phi, q, qd, ft, out):
+    """Omega_2 = B_b P K_p N(phi) of (2.15) for link parameters phi (phi_hat: Omega_2_hat)."""
+    code, pinv, jj, nb = mdl[0], mdl[1], mdl[2], mdl[7]
+    m, n = pinv.shape
+    dt = out.dtype
+    nn = np.zeros(n, dtype=dt)
+    link_n_into(code, phi, jj, q, qd, ft, nn)
+    w = np.zeros(m, dtype=dt)
+    for r in range(m):
+        acc = 0.0 * nn[0]
+        for i in range(n):
+            acc = acc + pinv[r, i] * (kp[i] * nn[i])
+        w[r] = acc
+    return bias_jac_times_into(nb, gb, w, out)
+
+
+@kernel
+def fsfb_desired_tension_into(mdl, fp, d, q, qd, a, a0, f_d, e, ed, r, s):
+    """a, f_d (2.10) with the bias (lambda returned, softmax weights in s), a'_0 (the known
+    part of a'), and the tracking errors e, e', r = e' + alpha e. Type-generic."""
+    code, pinv, bias, nb = mdl[0], mdl[1], mdl[6], mdl[7]
+    alpha, kp, phi = fp[0], fp[1], fp[4]
+    m, n = pinv.shape
+    p = phi.shape[0]
+    dt = e.dtype
+    yd = np.zeros((n, p), dtype=dt)
+    ydd = np.zeros((n, p), dtype=dt)
+    regressor_into(code, d[0], d[1], d[2], yd)
+    regressor_dot_into(code, d[0], d[1], d[2], d[3], ydd)
+    u = np.zeros(n, dtype=dt)
+    u0 = np.zeros(n, dtype=dt)
+    for i in range(n):
+        e[i] = d[0, i] - q[i]
+        ed[i] = d[1, i] - qd[i]
+        r[i] = ed[i] + alpha[i] * e[i]
+        y1 = 0.0 * e[0]
+        y2 = 0.0 * e[0]
+        for j in range(p):
+            y1 = y1 + yd[i, j] * phi[j]
+            y2 = y2 + ydd[i, j] * phi[j]
+        u[i] = -kp[i] * r[i] - e[i] - y1
+        u0[i] = -kp[i] * (d[2, i] + alpha[i] * ed[i]) - ed[i] - y2
+    for rr in range(m):
+        acc = 0.0 * e[0]
+        acc0 = 0.0 * e[0]
+        for i in range(n):
+            acc = acc + pinv[rr, i] * u[i]
+            acc0 = acc0 + pinv[rr, i] * u0[i]
+        a[rr] = acc
+        a0[rr] = acc0
+    return add_bias_into(bias, nb, a, s, f_d)
+
+
+@kernel
+def fsfb_first_step(mdl, fp, d, q, qd, l, tbd, eta_f, f_d, om1, om2h, g, ft, r, e):
+    """theta_bar_d (2.17) and the pieces of the first backstepping step (module docstring)
+    into (tbd, eta_f, f_d, Omega_1, Omega_2_hat, G, f_t, r, e). Type-generic."""
+    jj, ra, s2, s3, nb = mdl[2], mdl[3], mdl[4], mdl[5], mdl[7]
+    kp, kf, kr1, phi = fp[1], fp[2], fp[3], fp[4]
+    m, n = jj.shape
+    dt = e.dtype
+    a, a0 = np.zeros(m, dtype=dt), np.zeros(m, dtype=dt)
+    ed = np.zeros(n, dtype=dt)
+    s = np.zeros(m + 1, dtype=dt)
+    fsfb_desired_tension_into(mdl, fp, d, q, qd, a, a0, f_d, e, ed, r, s)
+    gb = np.zeros(m, dtype=dt)
+    for i in range(m):
+        gb[i] = -s[i + 1] / nb[i]                  # d lambda / d a
+    ba0 = np.zeros(m, dtype=dt)
+    bias_jac_times_into(nb, gb, a0, ba0)
+    for i in range(m):
+        li = l[i]
+        ft[i] = (s2[i] + s3[i] * li * li) * li
+        g[i] = s2[i] + 3.0 * s3[i] * li * li
+        eta_f[i] = ft[i] - f_d[i]
+        acc = 0.0 * e[0]
+        for j in range(n):
+            acc = acc + jj[i, j] * qd[j]
+        om1[i] = g[i] * acc - ba0[i]
+    fsfb_omega2_into(mdl, kp, gb, phi, q, qd, ft, om2h)
+    for i in range(m):
+        jr = 0.0 * e[0]
+        for j in range(n):
+            jr = jr + jj[i, j] * r[j]
+        v_r1 = kr1 * eta_f[i]                      # (2.19)
+        tbd[i] = (-kf[i] * eta_f[i] - jr - om1[i] - om2h[i] - v_r1) / (g[i] * ra[i])
+
+
+@kernel
+def fsfb_cs(mdl, fp, d, q, qd, l, vd, vq, vqd, vl, h, re, der):
+    """One complex step of fsfb_first_step at the real point (d, q, q', l) along the real
+    direction (vd, vq, vqd, vl): re = the 9 outputs' real parts, der = d theta_bar_d / ds."""
+    n, m = q.shape[0], l.shape[0]
+    zd = np.zeros((4, n), dtype=np.complex128)
+    for k in range(4):
+        for i in range(n):
+            zd[k, i] = complex(d[k, i], h * vd[k, i])
+    zq = np.zeros(n, dtype=np.complex128)
+    zqd = np.zeros(n, dtype=np.complex128)
+    for i in range(n):
+        zq[i] = complex(q[i], h * vq[i])
+        zqd[i] = complex(qd[i], h * vqd[i])
+    zl = np.zeros(m, dtype=np.complex128)
+    for i in range(m):
+        zl[i] = complex(l[i], h * vl[i])
+    cm = np.zeros((7, m), dtype=np.complex128)
+    cn = np.zeros((2, n), dtype=np.complex128)
+    fsfb_first_step(mdl, fp, zd, zq, zqd, zl, cm[0], cm[1], cm[2], cm[3], cm[4], cm[5], cm[6],
+                    cn[0], cn[1])
+    for k in range(7):
+        for i in range(m):
+            re[k][i] = cm[k, i].real
+    for i in range(n):
+        re[7][i] = cn[0, i].real
+        re[8][i] = cn[1, i].real
+    for i in range(m):
+        der[i] = cm[0, i].imag / h
+
+
+@kernel
+def fsfb_velocities_into(xc, q, qd_m, th, thd_m, have_qd, have_thd, kv, qd, thd):
+    """q', theta': measured if the measurement has them, else the dirty derivative
+    k_v (y - z), x_c = [z_q, z_theta]."""
+    n, m = q.shape[0], thd.shape[0]
+    for i in range(n):
+        qd[i] = qd_m[i] if have_qd else kv * (q[i] - xc[i])
+    for i in range(m):
+        thd[i] = thd_m[i] if have_thd else kv * (th[i] - xc[n + i])
+
+
+@kernel
+def fsfb_filter_rates_into(xc, q, th, have_qd, have_thd, wc, xdot):
+    """z' = w_c (y - z) for an estimated velocity, 0 for a measured one."""
+    n, m = q.shape[0], th.shape[0]
+    for i in range(n):
+        xdot[i] = 0.0 if have_qd else wc * (q[i] - xc[i])
+    for i in range(m):
+        xdot[n + i] = 0.0 if have_thd else wc * (th[i] - xc[n + i])
+
+
+@kernel
+def fsfb_l_rate_into(jj, ra, qd, thd, out):
+    """l' = J_j q' + R_a theta' (1.4): the known direction of l."""
+    m, n = jj.shape
+    for i in range(m):
+        acc = 0.0
+        for j in range(n):
+            acc += jj[i, j] * qd[j]
+        out[i] = acc + ra[i] * thd[i]
+    return out
+
+
+@kernel
+def fsfb_eval(t, tp, xc, q, qd_m, th, thd_m, ftm, have_qd, have_thd, kv, mdl, fp, sp, outs, xdot):
+    """Everything FSFB computes at time t (trajectory rows by sine_ramp_rows, tp the
+    trajectory's params()): outs = (tau, tbd, eta_f, eta_theta, f_d, Omega_1, Omega_2_hat, G,
+    f_t, r, e, q', theta', d_hat, l) and x_c' into xdot. d_hat: derivative of theta_bar_d
+    along the estimated state derivative (known direction, q'' = -N_hat), one complex step."""
+    jj, ra, s2, s3 = mdl[2], mdl[3], mdl[4], mdl[5]
+    ktheta, kr2, b_hat, j_hat, wc = sp[0], sp[1], sp[2], sp[3], sp[4]
+    tau, tbd, eta_f, eta_th, f_d, om1, om2h, g, ft, r, e, qd, thd, d_hat, l = outs
+    n, m = q.shape[0], ra.shape[0]
+    d = np.zeros((5, n))
+    sine_ramp_rows(t, 4, tp[0], tp[1], tp[2], tp[3], tp[4], tp[5], tp[6], d)
+    fsfb_velocities_into(xc, q, qd_m, th, thd_m, have_qd, have_thd, kv, qd, thd)
+    tendon_inverse_into(ftm, s2, s3, l)
+    ft_real = np.zeros(m)
+    for i in range(m):
+        ft_real[i] = (s2[i] + s3[i] * (l[i] * l[i])) * l[i]
+    n_hat = np.zeros(n)
+    link_n_into(mdl[0], fp[4], jj, q, qd, ft_real, n_hat)
+    vd = np.zeros((4, n))
+    vqd = np.zeros(n)
+    vl = np.zeros(m)
+    for k in range(4):
+        for i in range(n):
+            vd[k, i] = d[k + 1, i]
+    for i in range(n):
+        vqd[i] = -n_hat[i]
+    fsfb_l_rate_into(jj, ra, qd, thd, vl)
+    fsfb_cs(mdl, fp, d, q, qd, l, vd, qd, vqd, vl, CS_H,
+            (tbd, eta_f, f_d, om1, om2h, g, ft, r, e), d_hat)
+    for i in range(m):
+        eta_th[i] = thd[i] - tbd[i]                                         # (2.5)
+        v_r2 = kr2 * eta_th[i]                                              # (2.26)
+        tau[i] = (-ktheta[i] * eta_th[i] - g[i] * ra[i] * eta_f[i] + ra[i] * ft[i]
+                  + b_hat[i] * thd[i] + j_hat[i] * d_hat[i] - v_r2)        # (2.25)
+    fsfb_filter_rates_into(xc, q, th, have_qd, have_thd, wc, xdot)
+
+
+@kernel
+def fsfb_step(t, tp, xc, q, qd_m, th, thd_m, ftm, have_qd, have_thd, kv, mdl, fp, sp, outs, xdot,
+              zoh, period_s):
+    """One sampled period: fsfb_eval with k_v = (1 - e^{-w_c T})/T, then the ContinuousLaw rule
+    in place (z_q, z_theta are linear: their exact ZOH with y_k held)."""
+    fsfb_eval(t, tp, xc, q, qd_m, th, thd_m, ftm, have_qd, have_thd, kv, mdl, fp, sp, outs, xdot)
+    ad_q, bd_q, ad_t, bd_t = zoh
+    n, m = q.shape[0], th.shape[0]
+    new = np.zeros(n + m)
+    for i in range(n):
+        a = 0.0
+        b = 0.0
+        for j in range(n):
+            a += ad_q[i, j] * xc[j]
+            b += bd_q[i, j] * q[j]
+        new[i] = a + b
+    for i in range(m):
+        a = 0.0
+        b = 0.0
+        for j in range(m):
+            a += ad_t[i, j] * xc[n + j]
+            b += bd_t[i, j] * th[j]
+        new[n + i] = a + b
+    for i in range(n + m):
+        xc[i] = new[i]
+
+
+_OUT_NAMES = ("tau", "theta_bar_d", "eta_f", "eta_theta", "f_d", "omega1", "omega2_hat", "g", "ft",
+              "r", "e", "qd", "theta_d", "d_hat", "l")
 
 
 @register("fsfb")
@@ -90,7 +365,33 @@ class FSFB(ContinuousLaw):
         self.layout = StateLayout([("zq", n), ("zth", m)])
         self.declare_linear("zq", -self.wc * np.eye(n), self.wc * np.eye(n))
         self.declare_linear("zth", -self.wc * np.eye(m), self.wc * np.eye(m))
-        self.last: dict = {}
+        self._kargs = None
+
+    # ------------------------------------------------------------------ kernel arguments
+    def _kernel_args(self):
+        """(mdl, fp, sp) of the kernels above, built once; preallocated outputs."""
+        if self._kargs is None:
+            mdl, n, m = self.model, self.model.n, self.model.m
+            c = lambda v: np.ascontiguousarray(v, dtype=float)            # noqa: E731
+            self._kargs = ((int(mdl.link_model.code), c(self.jj_t_pinv), c(mdl.jj), c(mdl.r_a),
+                            c(self.s2), c(self.s3), c(mdl.bias_params()), c(mdl.null_vector)),
+                           (c(self.alpha), c(self.kp), c(self.kf), float(self.kr1), c(self.phi_hat)),
+                           (c(self.ktheta), float(self.kr2), c(self.b_hat), c(self.j_hat), float(self.wc)))
+            sizes = {"r": n, "e": n, "qd": n}
+            self._outs = tuple(np.zeros(sizes.get(k, m)) for k in _OUT_NAMES)
+            self._xdot = np.zeros(self.layout.size)
+            lin = {name: (ad, bd) for _, ad, bd, name in self._linear}
+            self._zoh = tuple(c(v) for v in (*lin["zq"], *lin["zth"]))
+        return self._kargs
+
+    def _meas_args(self, meas):
+        """(q, q'_m, theta, theta'_m, f_t, have_qd, have_thd) as kernel arguments."""
+        c = lambda v: np.ascontiguousarray(v, dtype=float)                # noqa: E731
+        q = c(meas.q)
+        th = c(meas.theta) if meas.theta is not None else np.zeros(self.model.m)
+        qd = c(meas.qd) if meas.qd is not None else q
+        thd = c(meas.theta_d) if meas.theta_d is not None else th
+        return q, qd, th, thd, c(meas.tension), meas.qd is not None, meas.theta_d is not None
 
     # ------------------------------------------------------------------ pieces (complex-safe)
     def _traj(self, t):
@@ -99,60 +400,65 @@ class FSFB(ContinuousLaw):
         return self.traj.eval(t, 4)
 
     def bias_jac_times(self, gb, v):
-        """B_b v = v + n_b (gb . v), B_b = d f_d / d a."""
-        return v + self.model.null_vector * (gb @ v)
+        """B_b v = v + n_b (gb . v), B_b = d f_d / d a (bias_jac_times_into)."""
+        dt, (gb, v) = promote(gb, v)
+        nb = np.ascontiguousarray(self.model.null_vector, dtype=float)
+        return bias_jac_times_into(nb, gb, v, np.zeros(v.shape[0], dtype=dt))
 
     def link_n(self, phi, q, qd, ft):
-        """N = M^-1(J_j^T f_t + V_m q' + F_d q'), so that q'' = -N by (1.2) (G = d_1 = 0)."""
-        lm = self.model.link_model
-        rhs = self.model.jj.T @ ft + lm.coriolis_times_qd(phi, q, qd) + lm.friction(phi) * qd
-        mm = lm.mass_matrix(phi, q)
-        if mm.shape == (2, 2):                # closed form (hot path, complex-safe)
-            a, b, c, d = mm[0, 0], mm[0, 1], mm[1, 0], mm[1, 1]
-            det = a * d - b * c
-            return np.array([(d * rhs[0] - b * rhs[1]) / det, (a * rhs[1] - c * rhs[0]) / det])
-        return np.linalg.solve(mm, rhs)
+        """N = M^-1(J_j^T f_t + V_m q' + F_d q') (link_n_into)."""
+        mdl = self._kernel_args()[0]
+        phi = np.ascontiguousarray(phi, dtype=float)
+        dt, (q, qd, ft) = promote(q, qd, ft)
+        return link_n_into(mdl[0], phi, mdl[2], q, qd, ft, np.zeros(self.model.n, dtype=dt))
 
     def desired_tension(self, d, q, qd):
-        """a, f_d (2.10) with bias, a'_0 (the known part of a'), and the tracking errors."""
-        lm = self.model.link_model
-        e = d[0] - q
-        ed = d[1] - qd
-        r = ed + self.alpha * e
-        yd = lm.regressor(d[0], d[1], d[2])
-        ydd = lm.regressor_dot(d[0], d[1], d[2], d[3])
-        a = self.jj_t_pinv @ (-self.kp * r - e - yd @ self.phi_hat)
-        a0 = self.jj_t_pinv @ (-self.kp * (d[2] + self.alpha * ed) - ed - ydd @ self.phi_hat)
-        f_d, _ = self.model.add_bias(a)
-        return a, a0, f_d, e, ed, r
+        """a, f_d (2.10) with bias, a'_0 (the known part of a'), and the tracking errors
+        (fsfb_desired_tension_into): (a, a0, f_d, e, e', r)."""
+        mdl, fp, _ = self._kernel_args()
+        dt, (d, q, qd) = promote(d, q, qd)
+        n, m = self.model.n, self.model.m
+        out = (np.zeros(m, dtype=dt), np.zeros(m, dtype=dt), np.zeros(m, dtype=dt),
+               np.zeros(n, dtype=dt), np.zeros(n, dtype=dt), np.zeros(n, dtype=dt))
+        fsfb_desired_tension_into(mdl, fp, d, q, qd, *out, np.zeros(m + 1, dtype=dt))
+        return out
 
     def omega2(self, gb, phi, q, qd, ft):
         """Omega_2 of (2.15) for link parameters phi (phi_hat gives Omega_2_hat)."""
-        return self.bias_jac_times(gb, self.jj_t_pinv @ (self.kp * self.link_n(phi, q, qd, ft)))
+        mdl, fp, _ = self._kernel_args()
+        phi = np.ascontiguousarray(phi, dtype=float)
+        dt, (gb, q, qd, ft) = promote(gb, q, qd, ft)
+        return fsfb_omega2_into(mdl, fp[1], gb, phi, q, qd, ft, np.zeros(self.model.m, dtype=dt))
 
     def first_step(self, d, q, qd, l):
-        """theta_bar_d (2.17) and the pieces of the first backstepping step (complex-safe)."""
-        a, a0, f_d, e, ed, r = self.desired_tension(d, q, qd)
-        gb = self.model.bias_gradient(a)
-        ft = (self.s2 + self.s3 * l * l) * l
-        g = self.s2 + 3.0 * self.s3 * l * l
-        eta_f = ft - f_d
-        om1 = g * (self.model.jj @ qd) - self.bias_jac_times(gb, a0)
-        om2h = self.omega2(gb, self.phi_hat, q, qd, ft)
-        v_r1 = self.kr1 * eta_f
-        tbd = (-self.kf * eta_f - self.model.jj @ r - om1 - om2h - v_r1) / (g * self.model.r_a)
-        return tbd, eta_f, f_d, om1, om2h, g, ft, r, e
+        """theta_bar_d (2.17) and the pieces of the first backstepping step (fsfb_first_step):
+        (tbd, eta_f, f_d, Omega_1, Omega_2_hat, G, f_t, r, e)."""
+        mdl, fp, _ = self._kernel_args()
+        dt, (d, q, qd, l) = promote(d, q, qd, l)
+        n, m = self.model.n, self.model.m
+        out = tuple(np.zeros(m, dtype=dt) for _ in range(7)) + (np.zeros(n, dtype=dt), np.zeros(n, dtype=dt))
+        fsfb_first_step(mdl, fp, d, q, qd, l, *out)
+        return out
+
+    def _cs(self, d, q, qd, l, vd=None, vq=None, vqd=None, vl=None):
+        """One complex step of first_step (fsfb_cs): (real outputs, d theta_bar_d along v)."""
+        mdl, fp, _ = self._kernel_args()
+        n, m = self.model.n, self.model.m
+        c = lambda v, s: np.zeros(s) if v is None else np.ascontiguousarray(v, dtype=float)  # noqa: E731
+        re = tuple(np.zeros(m) for _ in range(7)) + (np.zeros(n), np.zeros(n))
+        der = np.zeros(m)
+        fsfb_cs(mdl, fp, c(d, None), c(q, None), c(qd, None), c(l, None), c(vd, (4, n)), c(vq, n),
+                c(vqd, n), c(vl, m), CS_H, re, der)
+        return re, der
 
     # ------------------------------------------------------------------ evaluation
     def velocities(self, xc, meas, sampled: bool = False):
         """q', theta': measured if the measurement has them, else the dirty derivative
         k_v (y - z) with k_v = w_c (continuous form) or (1 - e^{-w_c T})/T (sampled step)."""
-        xs = self.layout.split(xc)
-        kv = self.kv_sampled if sampled else self.wc
-        qd = (np.asarray(meas.qd, float) if meas.qd is not None
-              else kv * (np.asarray(meas.q, float) - xs["zq"]))
-        thd = (np.asarray(meas.theta_d, float) if meas.theta_d is not None
-               else kv * (np.asarray(meas.theta, float) - xs["zth"]))
+        q, qd_m, th, thd_m, _, hq, ht = self._meas_args(meas)
+        qd, thd = np.zeros(self.model.n), np.zeros(self.model.m)
+        fsfb_velocities_into(np.ascontiguousarray(xc, dtype=float), q, qd_m, th, thd_m, hq, ht,
+                             float(self.kv_sampled if sampled else self.wc), qd, thd)
         return qd, thd
 
     def _args(self, t, xc, meas, sampled=False):
@@ -160,26 +466,26 @@ class FSFB(ContinuousLaw):
         qd, thd = self.velocities(xc, meas, sampled)
         l = tendon_elongation(meas.tension, self.s2, self.s3)
         args = dict(d=dd[:4], q=np.asarray(meas.q, float), qd=qd, l=l)
-        known = dict(d=dd[1:5], q=qd, l=self.model.jj @ qd + self.model.r_a * thd)
+        mdl = self._kernel_args()[0]
+        known = dict(d=dd[1:5], q=qd, l=fsfb_l_rate_into(mdl[2], mdl[3], qd, thd, np.zeros(self.model.m)))
         return dd, args, known, thd
 
+    def _run(self, t, xc, meas, sampled=False):
+        """One fsfb_eval call into the preallocated outputs; returns x_c' (a new array)."""
+        mdl, fp, sp = self._kernel_args()
+        xdot = np.zeros(self.layout.size)
+        kv = float(self.kv_sampled if sampled else self.wc)
+        fsfb_eval(float(t), self.traj.params(), np.ascontiguousarray(xc, dtype=float),
+                  *self._meas_args(meas), kv, mdl, fp, sp, self._outs, xdot)
+        return xdot
+
     def evaluate(self, t, xc, meas, sampled=False):
-        """Everything the law computes at one instant (tau and the signals)."""
-        dd, args, known, thd = self._args(t, xc, meas, sampled)
-        ft_real = (self.s2 + self.s3 * args["l"] ** 2) * args["l"]
-        n_hat = self.link_n(self.phi_hat, args["q"], args["qd"], ft_real)
-        # derivative of theta_bar_d along the estimated state derivative (q'' = -N_hat)
-        (tbd, eta_f, f_d, om1, om2h, g, ft, r, e), der = complex_step(
-            self.first_step, args, dict(known, qd=-n_hat), CS_H)
-        d_hat = der[0]
-        ra = self.model.r_a
-        eta_th = thd - tbd
-        v_r2 = self.kr2 * eta_th
-        tau = (-self.ktheta * eta_th - g * ra * eta_f + ra * ft + self.b_hat * thd
-               + self.j_hat * d_hat - v_r2)                                   # (2.25)
-        return dict(tau=tau, theta_bar_d=tbd, eta_f=eta_f, eta_theta=eta_th, f_d=f_d,
-                    omega1=om1, omega2_hat=om2h, g=g, ft=ft, r=r, e=e, qd=args["qd"], theta_d=thd,
-                    d_hat=d_hat)
+        """Everything the law computes at one instant (tau and the signals): one fsfb_eval call,
+        returned as a dict of copies."""
+        xdot = self._run(t, xc, meas, sampled)
+        ev = {k: v.copy() for k, v in zip(_OUT_NAMES, self._outs)}
+        ev["xdot"] = xdot
+        return ev
 
     # ------------------------------------------------------------------ ContinuousLaw
     def initial_state(self, t0, meas: TendonMeasurement) -> np.ndarray:
@@ -190,34 +496,30 @@ class FSFB(ContinuousLaw):
         return x
 
     def output(self, t, xc, meas):
-        return self.evaluate(t, xc, meas)["tau"]
+        self._run(t, xc, meas)
+        return self._outs[0].copy()
 
     def deriv(self, t, xc, meas, u):
-        xs = self.layout.split(xc)
+        q, _, th, _, _, hq, ht = self._meas_args(meas)
         out = self.layout.zeros()
-        o = self.layout.split(out)
-        if meas.qd is None:
-            o["zq"][:] = self.wc * (np.asarray(meas.q, float) - xs["zq"])
-        if meas.theta_d is None:
-            o["zth"][:] = self.wc * (np.asarray(meas.theta, float) - xs["zth"])
+        fsfb_filter_rates_into(np.ascontiguousarray(xc, dtype=float), q, th, hq, ht, float(self.wc), out)
         return out
 
     def dynamics(self, t, xc, meas):
-        ev = self.evaluate(t, xc, meas)
-        self.last = ev
-        return ev["tau"], self.deriv(t, xc, meas, ev["tau"])
+        xdot = self._run(t, xc, meas)
+        return self._outs[0].copy(), xdot
 
     def step(self, t, meas):
         """Sampled law: tau_k from the estimates k_v (y_k - z_k), then the exact-ZOH update
         z+ = e^{-w_c T} z + (1 - e^{-w_c T}) y_k (declare_linear). Equivalently
-        v_k = a v_{k-1} + (1 - a)(y_k - y_{k-1})/T, a = e^{-w_c T}: unbiased on a ramp."""
+        v_k = a v_{k-1} + (1 - a)(y_k - y_{k-1})/T, a = e^{-w_c T}: unbiased on a ramp.
+        One fsfb_step call (trajectory, law, update), x_c advanced in place."""
         if self.xc is None:
             self.reset(meas)
-        ev = self.evaluate(t, self.xc, meas, sampled=True)
-        self.last = ev
-        u = ev["tau"]
-        self.xc = self.advance(t, self.xc, meas, u, self.deriv(t, self.xc, meas, u))
-        return TendonCommand(tau=np.asarray(u, dtype=float))
+        mdl, fp, sp = self._kernel_args()
+        fsfb_step(float(t), self.traj.params(), self.xc, *self._meas_args(meas), float(self.kv_sampled),
+                  mdl, fp, sp, self._outs, self._xdot, self._zoh, self.period_s)
+        return TendonCommand(tau=self._outs[0].copy())
 
     def linear_input(self, name, t, xc, meas, u):
         return np.asarray(meas.q if name == "zq" else meas.theta, float)
@@ -235,19 +537,19 @@ class FSFB(ContinuousLaw):
         Omega_4 with (J_hat, B_hat, phi_hat) are what tau (2.25) uses."""
         xc = self.layout.zeros() if xc is None else xc
         dd, args, known, thd = self._args(t, xc, meas)
-        (tbd, eta_f, f_d, om1, om2h, g, ft, r, e), dk = complex_step(
-            self.first_step, args, known, CS_H)
+        (tbd, eta_f, f_d, om1, om2h, g, ft, r, e), dk = self._cs(
+            args["d"], args["q"], args["qd"], args["l"], vd=known["d"], vq=known["q"], vl=known["l"])
         a = self.desired_tension(args["d"], args["q"], args["qd"])[0]
         gb = self.model.bias_gradient(a)
         om2 = self.omega2(gb, phi, args["q"], args["qd"], ft)
         n_true = self.link_n(phi, args["q"], args["qd"], ft)
-        _, dq = complex_step(self.first_step, args, {"qd": n_true}, CS_H)
+        _, dq = self._cs(args["d"], args["q"], args["qd"], args["l"], vqd=n_true)
         ra = self.model.r_a
-        om3 = -ra * ft - J * dk[0]
-        om4 = -B * thd + J * dq[0]
+        om3 = -ra * ft - J * dk
+        om4 = -B * thd + J * dq
         return dict(omega1=om1, omega2=om2, omega2_hat=om2h, omega3=om3, omega4=om4, g=g, ft=ft,
                     eta_f=eta_f, theta_bar_d=tbd, eta_theta=thd - tbd, r=r, e=e, f_d=f_d,
-                    theta_d=thd, D=dk[0], dtbd_dqd_N=dq[0])
+                    theta_d=thd, D=dk, dtbd_dqd_N=dq)
 
     def gain_conditions(self, rig) -> list[str]:
         """Proof conditions of Theorem 2.1 with (4.11), (4.12), evaluated with the true plant
@@ -324,3 +626,40 @@ def vm_times(lm, phi, q, v, w):
     V_m(q, v) w = V_m(q, w) v (Property 1.3, (1.8))."""
     c = lm.coriolis_times_qd
     return 0.5 * (c(phi, q, v + w) - c(phi, q, v) - c(phi, q, w))
+
+
+def _warm():
+    """The law's kernels on float64 and complex128 (synthetic 2-link, 6-tendon arrays of the
+    types FSFB passes)."""
+    n, m, p = 2, 6, 5
+    f = np.ones
+    mdl = (1, np.full((m, n), 0.1), np.full((m, n), 0.01), f(m), f(m) * 1e3, f(m) * 1e6,
+           np.array([10.0, 1.0, 0.2]), f(m))
+    fp = (f(n), f(n), f(m), 1.0, np.array([0.1, 0.05, 0.02, 0.01, 0.01]))
+    sp = (f(m), 1.0, f(m), f(m) * 1e-4, 500.0)
+    tp = (np.full(n, 0.5), np.full(n, 0.5), np.full(n, 0.3), np.full(n, 3, dtype=np.int64),
+          np.zeros(n), np.zeros(n), np.zeros((n, 7, 19)))
+    outs = tuple(np.zeros(n if k in ("r", "e", "qd") else m) for k in _OUT_NAMES)
+    xc, q, th, ft = np.zeros(n + m), np.full(n, 0.1), np.zeros(m), np.full(m, 5.0)
+    zoh = (np.eye(n), np.eye(n), np.eye(m), np.eye(m))
+    for have in (False, True):
+        fsfb_step(0.01, tp, xc, q, q, th, th, ft, have, have, 1.0, mdl, fp, sp, outs, np.zeros(n + m),
+                  zoh, 1e-3)
+        fsfb_eval(0.01, tp, xc, q, q, th, th, ft, have, have, 1.0, mdl, fp, sp, outs, np.zeros(n + m))
+        fsfb_velocities_into(xc, q, q, th, th, have, have, 1.0, np.zeros(n), np.zeros(m))
+        fsfb_filter_rates_into(xc, q, th, have, have, 1.0, np.zeros(n + m))
+    re = tuple(np.zeros(m) for _ in range(7)) + (np.zeros(n), np.zeros(n))
+    d = np.full((4, n), 0.1)
+    fsfb_cs(mdl, fp, d, q, q, f(m) * 1e-3, d, q, q, f(m), CS_H, re, np.zeros(m))
+    for dt in (np.float64, np.complex128):
+        z = lambda s: np.zeros(s, dtype=dt)              # noqa: E731
+        dd, qq, ll = d.astype(dt), q.astype(dt), (f(m) * 1e-3).astype(dt)
+        fsfb_first_step(mdl, fp, dd, qq, qq, ll, *(z(m) for _ in range(7)), z(n), z(n))
+        fsfb_desired_tension_into(mdl, fp, dd, qq, qq, z(m), z(m), z(m), z(n), z(n), z(n), z(m + 1))
+        fsfb_omega2_into(mdl, fp[1], z(m), fp[4], qq, qq, ll, z(m))
+        link_n_into(1, fp[4], mdl[2], qq, qq, ll, z(n))
+        bias_jac_times_into(mdl[7], z(m), z(m), z(m))
+    fsfb_l_rate_into(mdl[2], mdl[3], q, th, np.zeros(m))
+
+
+register_warmup("fsfb law", _warm)
