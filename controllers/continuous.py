@@ -86,6 +86,13 @@ class ContinuousLaw(Controller):
         u = self.output(t, xc, meas)
         return u, self.deriv(t, xc, meas, u)
 
+    def rhs_arrays(self, t, xc, q, qd, th, thd, f) -> tuple[np.ndarray, np.ndarray]:
+        """(u, x_c') for the continuous runner from plain arrays (q, q', theta, theta', f). A law
+        with a fused right-hand-side kernel overrides this and may return its own buffers
+        (valid until the next call: copy to keep)."""
+        meas = TendonMeasurement(t=t, q=q, theta=th, tension=f, qd=qd, theta_d=thd)
+        return self.dynamics(t, xc, meas)
+
     def signals(self, t, xc, meas) -> dict[str, np.ndarray]:
         """Internal signals worth plotting (e.g. phi_hat_r); default none."""
         return {}

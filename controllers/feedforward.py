@@ -28,10 +28,11 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.base import Controller, add_bias_into, register
-from controllers.link_kernels import link_rates_into, link_tension_into, phi_hat_into, promote
-from models.jit import kernel
+from controllers.link_kernels import (LAW0, law_pack, link_args, link_rates_into, link_tension_into,
+                                      model_args, phi_hat_into, promote)
+from models.jit import kernel, vec
 from models.tendon import regressor_dot_into, regressor_into
-from models.trajectory import sine_ramp_rows
+from models.trajectory import traj_rows
 from models.signals import TendonCommand, TendonMeasurement
 from models.validate import ConfigError, as_matrix, gain
 
@@ -145,17 +146,22 @@ def link_filter_advance(lk, period_s, ad, bd, e, ef, yd, ydd, w, i1, i2):
 
 
 @kernel
-def feedforward_step(t, q, w, i1, i2, yd0e0, lk, period_s, ad, bd, bias, nb, ra, tp, tau_out, phi_out):
+def feedforward_step(t, q, w, i1, i2, yd0e0, P, T, code, tb, tt, tpow, tau_out, phi_out):
     """One period of the feed-forward law (module docstring): tau = R_a (f_d + lambda n_b);
-    phi_hat into phi_out; w, I_1, I_2 advanced in place. Returns lambda. tp: trajectory params."""
+    phi_hat into phi_out; w, I_1, I_2 advanced in place. Returns lambda. P, T: the law pack
+    (link part, model, then [T], a_d, b_d); tb, tt, tpow: the trajectory's pack."""
+    lk = link_args(P, T, code)
+    bias, nb, jj, ra, s2, s3 = model_args(P, T)
+    period_s = vec(P, T, LAW0)[0]
+    ad, bd = vec(P, T, LAW0 + 1), vec(P, T, LAW0 + 2)
     n, m = q.shape[0], ra.shape[0]
     p = i1.shape[0]
     d = np.empty((4, n))
-    sine_ramp_rows(t, 3, tp[0], tp[1], tp[2], tp[3], tp[4], tp[5], tp[6], d)
+    traj_rows(t, 3, tb, tt, tpow, d)
     yd = np.empty((n, p))
     ydd = np.empty((n, p))
-    regressor_into(lk[0], d[0], d[1], d[2], yd)
-    regressor_dot_into(lk[0], d[0], d[1], d[2], d[3], ydd)
+    regressor_into(code, d[0], d[1], d[2], yd)
+    regressor_dot_into(code, d[0], d[1], d[2], d[3], ydd)
     e = np.empty(n)
     ef = np.empty(n)
     k = lk[4]
@@ -184,6 +190,8 @@ class FeedForward(Controller):
         self.last_phi_hat = model.phi_hat0.copy()
         self.last_lambda = 0.0
         self._bias = model.bias_params()
+        ones = np.ones(model.m)                 # the law needs no tendon curve: s2, s3 unused
+        self._pack = law_pack(self.filt, model, ones, ones, [[period_s], self.filt.ad, self.filt.bd])
 
     def _yd(self, t):
         d = self.traj.eval(t, 3)
@@ -197,10 +205,10 @@ class FeedForward(Controller):
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
         lk = self.filt
         tau = np.empty(self.model.m)
+        tr, pk = self.traj, self._pack
         self.last_lambda = feedforward_step(
-            float(t), np.asarray(meas.q, dtype=float), lk.w, lk.i1, lk.i2, lk.yd0e0, lk.kargs, lk.T,
-            lk.ad, lk.bd, self._bias, self.model.null_vector, self.model.r_a, self.traj.params(), tau,
-            self.last_phi_hat)
+            float(t), np.asarray(meas.q, dtype=float), lk.w, lk.i1, lk.i2, lk.yd0e0, pk.buf, pk.tab,
+            lk.code, tr.tb, tr.tt, tr.power, tau, self.last_phi_hat)
         return TendonCommand(tau=tau)
 
     def state(self):

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.base import bias_terms_into
-from models.jit import kernel
+from models.jit import Pack, kernel, mat, vec
 from models.tendon import regressor_dot_into, regressor_into
 
 
@@ -116,3 +116,29 @@ def promote(*arrays):
     cplx = any(np.iscomplexobj(a) for a in arrays)
     dt = np.complex128 if cplx else np.float64
     return dt, [np.ascontiguousarray(a, dtype=dt) for a in arrays]
+
+
+# ---------------------------------------------------------------- packed parameters
+# A law's constant parameters travel to its fused kernels as one Pack (models/jit.py): entries
+# 0..9 the link part (LinkFilterAdaptation.kargs without the model code), 10..15 the model
+# (bias, n_b, J_j, R_a, s2, s3), then the law's own from LAW0 on.
+LAW0 = 16
+
+
+def law_pack(link, model, s2, s3, extra) -> Pack:
+    lk = link.kargs
+    return Pack(list(lk[1:]) + [model.bias_params(), model.null_vector, model.jj, model.r_a, s2, s3]
+                + list(extra))
+
+
+@kernel
+def link_args(P, T, code):
+    """The lk tuple from a law pack (entries 0..9)."""
+    return (code, vec(P, T, 0), vec(P, T, 1), vec(P, T, 2), vec(P, T, 3), mat(P, T, 4), vec(P, T, 5),
+            vec(P, T, 6), mat(P, T, 7), vec(P, T, 8), vec(P, T, 9))
+
+
+@kernel
+def model_args(P, T):
+    """(bias, n_b, J_j, R_a, s2, s3) from a law pack (entries 10..15)."""
+    return (vec(P, T, 10), vec(P, T, 11), mat(P, T, 12), vec(P, T, 13), vec(P, T, 14), vec(P, T, 15))

@@ -21,9 +21,9 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.base import Controller, add_bias_into, register
-from models.jit import kernel, register_warmup
+from models.jit import Pack, kernel, mat, register_warmup, vec
 from models.signals import TendonCommand, TendonMeasurement
-from models.trajectory import sine_ramp_rows
+from models.trajectory import traj_rows
 from models.validate import as_float, gain
 
 
@@ -50,13 +50,17 @@ def pid_advance(e, z, integral, a, period_s):
 
 
 @kernel
-def pid_step(t, q, z, integral, kp, kd, ki, wd, a, period_s, jj, ra, nb, bias,
-             amp, omega, ramp_a, power, phase, offset, polys, work, tau_out):
+def pid_step(t, q, z, integral, P, T, tb, tt, tpow, work, tau_out):
     """One sampled PID period (5.7): e from the trajectory kernel, tensions, bias, torques
-    tau = R_a f into tau_out; states advanced in place. work: (>= m + n + 1 + ...) scratch."""
+    tau = R_a f into tau_out; states advanced in place. P, T: the law pack (PID._pack:
+    kp, kd, ki, J_j, R_a, n_b, bias, [w_d, a, T]); work: (>= 3n + 2m + 1) scratch."""
+    kp, kd, ki, jj, ra, nb, bias = (vec(P, T, 0), vec(P, T, 1), vec(P, T, 2), mat(P, T, 3), vec(P, T, 4),
+                                    vec(P, T, 5), vec(P, T, 6))
+    sc = vec(P, T, 7)
+    wd, a, period_s = sc[0], sc[1], sc[2]
     n, m = q.shape[0], jj.shape[0]
     rows = work[:n].reshape((1, n))
-    sine_ramp_rows(t, 0, amp, omega, ramp_a, power, phase, offset, polys, rows)
+    traj_rows(t, 0, tb, tt, tpow, rows)
     e = work[n:2 * n]
     for j in range(n):
         e[j] = rows[0, j] - q[j]
@@ -90,6 +94,8 @@ class PID(Controller):
         self._jj = np.ascontiguousarray(model.jj, dtype=float)
         self._bias = model.bias_params()
         self._work = np.zeros(3 * n + 2 * model.m + 1)
+        self._pack = Pack([self.kp, self.kd, self.ki, model.jj, model.r_a, model.null_vector,
+                           self._bias, [self.wd, self.a, self.period_s]])
 
     def reset(self, meas: TendonMeasurement) -> None:
         e0 = self.traj.eval(meas.t, 0)[0] - meas.q
@@ -117,10 +123,8 @@ class PID(Controller):
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
         tau = np.empty(self.model.m)
         tr = self.traj
-        pid_step(float(t), np.asarray(meas.q, dtype=float), self.z, self.integral, self.kp, self.kd,
-                 self.ki, self.wd, self.a, self.period_s, self._jj, self.model.r_a,
-                 self.model.null_vector, self._bias, tr.amp, tr.omega, tr.ramp_a, tr.power, tr.phase,
-                 tr.offset, tr.polys, self._work, tau)
+        pid_step(float(t), np.asarray(meas.q, dtype=float), self.z, self.integral, self._pack.buf,
+                 self._pack.tab, tr.tb, tr.tt, tr.power, self._work, tau)
         return TendonCommand(tau=tau)
 
     def state(self):
@@ -131,10 +135,9 @@ def _warm():
     from models.trajectory import SineRamp, Trajectory
     tr = Trajectory([SineRamp(0.5, 1.0, 1.0, 3)] * 2)
     jj = np.ones((4, 2))
-    tau = np.empty(4)
-    pid_step(0.1, np.zeros(2), np.zeros(2), np.zeros(2), np.ones(2), np.ones(2), np.ones(2), 1.0, 0.5,
-             1e-3, jj, np.ones(4), np.ones(4), np.array([1.0, 0.5, 0.2]), tr.amp, tr.omega, tr.ramp_a,
-             tr.power, tr.phase, tr.offset, tr.polys, np.zeros(20), tau)
+    pk = Pack([np.ones(2), np.ones(2), np.ones(2), jj, np.ones(4), np.ones(4), [1.0, 0.5, 0.2], [1.0, 0.5, 1e-3]])
+    pid_step(0.1, np.zeros(2), np.zeros(2), np.zeros(2), pk.buf, pk.tab, tr.tb, tr.tt, tr.power,
+             np.zeros(20), np.empty(4))
     pid_link_tension(np.zeros(2), np.zeros(2), np.zeros(2), np.ones(2), np.ones(2), np.ones(2), 1.0, jj,
                      np.ones(4), np.empty(4), np.empty(2))
 

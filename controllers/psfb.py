@@ -34,7 +34,8 @@ from controllers.base import register
 from controllers.continuous import ContinuousLaw, StateLayout, complex_step
 from controllers.feedforward import LinkFilterAdaptation
 from controllers import psfb_kernels as K
-from controllers.link_kernels import desired_tension_into, promote
+from controllers.link_kernels import LAW0, desired_tension_into, law_pack, promote
+from models.jit import Pack
 from models.signals import TendonCommand, TendonMeasurement
 from models.tendon import tendon_elongation
 from models.validate import as_float, gain
@@ -131,22 +132,25 @@ class PSFB(AdaptiveLinkLaw):
 
     # ------------------------------------------------------------------ pieces
     def _kernel_args(self):
-        """(lk, mdl, law) of the kernels in controllers/psfb_kernels.py, built once."""
+        """(lk, mdl, law) of the kernels in controllers/psfb_kernels.py (tuples of views of the
+        law pack), the law pack and the signal pack the fused kernels take, built once."""
         if getattr(self, "_kargs", None) is None:
             mdl, m, n = self.model, self.model.m, self.model.n
             p = len(mdl.link_model.param_names)
-            self._kargs = (self.link.kargs,
-                           (mdl.bias_params(), mdl.null_vector, np.ascontiguousarray(mdl.jj, dtype=float),
-                            mdl.r_a, self.s2, self.s3),
-                           (self.kf, self.kl, float(self.kf1), float(self.kf2), self.gamma1, self.gamma2,
-                            np.ascontiguousarray(self.a0)))
+            lin = {name: (ad, bd) for _, ad, bd, name in self._linear}
+            zoh = [v for nm in ("w", "eps0", "eps1", "eps2", "v0") for v in lin[nm]]
+            self._pack = law_pack(self.link, mdl, self.s2, self.s3,
+                                  [self.kf, self.kl, [self.kf1, self.kf2], self.gamma1, self.gamma2,
+                                   self.a0, *zoh])
+            v = self._pack.views
+            self._kargs = (self.link.kargs, tuple(v[10:16]),
+                           (v[LAW0], v[LAW0 + 1], float(self.kf1), float(self.kf2), v[LAW0 + 3],
+                            v[LAW0 + 4], v[LAW0 + 5]))
             sizes = {"yd": (n, p), "ydd": (n, p), "e": n, "ef": n, "phr": p, "ph1_dot": 2 * m,
                      "eps_d0": 2 * m, "eps_d1": 2 * m, "eps_d2": 2 * m}
-            self._outs = tuple(np.zeros(sizes.get(k, m)) for k in K.OUT_NAMES)
+            self._opack = Pack([np.zeros(sizes.get(k, m)) for k in K.OUT_NAMES])
+            self._outs = tuple(self._opack.views)
             self._xdot = np.zeros(self.layout.size)
-            lin = {name: (ad, bd) for _, ad, bd, name in self._linear}
-            self._zoh = tuple(np.ascontiguousarray(v) for nm in ("w", "eps0", "eps1", "eps2", "v0")
-                              for v in lin[nm])
         return self._kargs
 
     def first_step(self, d, e, ef, phr, ph1, l, th, e02, e12, e22):
@@ -201,10 +205,11 @@ class PSFB(AdaptiveLinkLaw):
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
         if self.xc is None:
             self.reset(meas)
-        lk, mdl, law = self._kernel_args()
+        self._kernel_args()
+        pk, op, tr = self._pack, self._opack, self.traj
         K.psfb_step(float(t), self.xc, np.asarray(meas.q, dtype=float), np.asarray(meas.theta, dtype=float),
-                    np.asarray(meas.tension, dtype=float), self.yd0e0, lk, mdl, law, bool(self.reference),
-                    self._outs, self._xdot, self._zoh, self.period_s, self.traj.params())
+                    np.asarray(meas.tension, dtype=float), self.yd0e0, pk.buf, pk.tab, self.link.code,
+                    op.buf, op.tab, self._xdot, bool(self.reference), self.period_s, tr.tb, tr.tt, tr.power)
         return TendonCommand(tau=self._outs[K.O_TAU].copy())
 
     # ------------------------------------------------------------------ ContinuousLaw
@@ -237,6 +242,13 @@ class PSFB(AdaptiveLinkLaw):
         sl = self.layout.slices["v0"]
         xdot[sl.start + self.model.m:sl.stop] += np.asarray(u, dtype=float) - self._outs[K.O_TAU]
         return xdot
+
+    def rhs_arrays(self, t, xc, q, qd, th, thd, f):
+        self._kernel_args()
+        pk, op, tr = self._pack, self._opack, self.traj
+        K.psfb_rhs(float(t), xc, q, th, f, self.yd0e0, pk.buf, pk.tab, self.link.code, op.buf, op.tab,
+                   self._xdot, bool(self.reference), tr.tb, tr.tt, tr.power)
+        return self._outs[K.O_TAU], self._xdot
 
     def dynamics(self, t, xc, meas):
         self._eval_kernel(t, xc, meas, self.reference)

@@ -20,10 +20,11 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.base import bias_terms_into
-from controllers.link_kernels import desired_tension_into, link_rates_into, phi_hat_into
-from models.jit import kernel
+from controllers.link_kernels import (LAW0, desired_tension_into, link_args, link_rates_into, model_args,
+                                      phi_hat_into)
+from models.jit import kernel, mat, vec
 from models.tendon import regressor_dot_into, regressor_into, tendon_inverse_into
-from models.trajectory import sine_ramp_rows
+from models.trajectory import traj_rows
 
 CS_H = 1e-30
 
@@ -299,14 +300,33 @@ def psfb_eval(d5, xc, q, th, f, yd0e0, lk, mdl, law, reference, outs, xdot):
 
 
 @kernel
-def psfb_step(t, xc, q, th, f, yd0e0, lk, mdl, law, reference, outs, xdot, zoh, period_s, tp):
+def _unpack(P, T, code, O, OT):
+    """(lk, mdl, law, zoh, outs) from the law pack and the signal pack (PSFB._kernel_args)."""
+    lk = link_args(P, T, code)
+    mdl = model_args(P, T)
+    b = LAW0
+    sc = vec(P, T, b + 2)
+    law = (vec(P, T, b), vec(P, T, b + 1), sc[0], sc[1], vec(P, T, b + 3), vec(P, T, b + 4), mat(P, T, b + 5))
+    zoh = (mat(P, T, b + 6), mat(P, T, b + 7), mat(P, T, b + 8), mat(P, T, b + 9), mat(P, T, b + 10),
+           mat(P, T, b + 11), mat(P, T, b + 12), mat(P, T, b + 13), mat(P, T, b + 14), mat(P, T, b + 15))
+    outs = (vec(O, OT, 0), vec(O, OT, 1), vec(O, OT, 2), vec(O, OT, 3), vec(O, OT, 4), vec(O, OT, 5),
+            vec(O, OT, 6), vec(O, OT, 7), vec(O, OT, 8), vec(O, OT, 9), vec(O, OT, 10), vec(O, OT, 11),
+            vec(O, OT, 12), vec(O, OT, 13), vec(O, OT, 14), vec(O, OT, 15), mat(O, OT, 16), mat(O, OT, 17),
+            vec(O, OT, 18), vec(O, OT, 19), vec(O, OT, 20), vec(O, OT, 21))
+    return lk, mdl, law, zoh, outs
+
+
+@kernel
+def psfb_step(t, xc, q, th, f, yd0e0, P, T, code, O, OT, xdot, reference, period_s, tb, tt, tpow):
     """One sampled period of psfb-thesis: trajectory rows, psfb_eval, then the ContinuousLaw
     rule (w, eps0, eps1, eps2, v0 by their exact ZOH with inputs e, theta, theta, f, tau; I1, I2,
-    phi1, phi2 by the forward rectangle), xc updated in place."""
+    phi1, phi2 by the forward rectangle), xc updated in place. P, T: the law pack; O, OT: the
+    signal pack (OUT_NAMES); tb, tt, tpow: the trajectory's."""
+    lk, mdl, law, zoh, outs = _unpack(P, T, code, O, OT)
     n, m = q.shape[0], f.shape[0]
     p = yd0e0.shape[0]
     d5 = np.empty((5, n))
-    sine_ramp_rows(t, 4, tp[0], tp[1], tp[2], tp[3], tp[4], tp[5], tp[6], d5)
+    traj_rows(t, 4, tb, tt, tpow, d5)
     psfb_eval(d5, xc, q, th, f, yd0e0, lk, mdl, law, reference, outs, xdot)
     adw, bdw, ad0, bd0, ad1, bd1, ad2, bd2, adv, bdv = zoh
     oe0 = n + 2 * p
@@ -318,7 +338,7 @@ def psfb_step(t, xc, q, th, f, yd0e0, lk, mdl, law, reference, outs, xdot, zoh, 
             acc += adw[i, j] * xc[j] + bdw[i, j] * e[j]
         new[i] = acc
     for blk in range(4):
-        o = oe0 + 2 * m * (blk if blk < 3 else 3)
+        o = oe0 + 2 * m * blk
         ad = ad0 if blk == 0 else (ad1 if blk == 1 else (ad2 if blk == 2 else adv))
         bd = bd0 if blk == 0 else (bd1 if blk == 1 else (bd2 if blk == 2 else bdv))
         for r in range(2 * m):
@@ -330,3 +350,13 @@ def psfb_step(t, xc, q, th, f, yd0e0, lk, mdl, law, reference, outs, xdot, zoh, 
                 acc += bd[r, c] * u
             new[o + r] = acc
     xc[:] = new
+
+
+@kernel
+def psfb_rhs(t, xc, q, th, f, yd0e0, P, T, code, O, OT, xdot, reference, tb, tt, tpow):
+    """u = tau and x_c' of the continuous law at (t, x_c, y) in one call (the continuous runner's
+    right-hand side): trajectory rows and psfb_eval."""
+    lk, mdl, law, zoh, outs = _unpack(P, T, code, O, OT)
+    d5 = np.empty((5, q.shape[0]))
+    traj_rows(t, 4, tb, tt, tpow, d5)
+    psfb_eval(d5, xc, q, th, f, yd0e0, lk, mdl, law, reference, outs, xdot)

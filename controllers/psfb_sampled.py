@@ -42,12 +42,13 @@ import numpy as np
 from controllers.base import register
 from controllers.continuous import StateLayout
 from controllers.base import Controller
-from controllers.link_kernels import desired_tension_into, link_rates_into, phi_hat_into
+from controllers.link_kernels import (LAW0, desired_tension_into, law_pack, link_args, link_rates_into,
+                                      model_args, phi_hat_into)
 from controllers.psfb import AdaptiveLinkLaw, actuator_filter_matrix
-from models.jit import kernel
+from models.jit import Pack, kernel, mat, vec
 from models.signals import TendonCommand, TendonMeasurement
 from models.tendon import regressor_into, tendon_inverse_into
-from models.trajectory import sine_ramp_rows
+from models.trajectory import traj_rows
 from models.validate import ConfigError, as_float, gain
 
 
@@ -128,15 +129,24 @@ def psfb_sampled_eval(d, xc, q, th, f, yd0e0, lk, bias, nb, jj, ra, s2, s3, law,
 
 
 @kernel
-def psfb_sampled_step(t, xc, q, th, f, yd0e0, lk, bias, nb, jj, ra, s2, s3, law, outs, xdot, zoh, period_s, tp):
+def psfb_sampled_step(t, xc, q, th, f, yd0e0, P, T, code, O, OT, xdot, period_s, tb, tt, tpow):
     """One sampled period: trajectory rows, psfb_sampled_eval, then the ContinuousLaw rule
-    (w and eps_0 by their exact ZOH, every other state by the forward rectangle), in place."""
+    (w and eps_0 by their exact ZOH, every other state by the forward rectangle), in place.
+    P, T: the law pack (SampledPSFB._pack); O, OT: the signal pack; tb, tt, tpow: the trajectory's."""
+    lk = link_args(P, T, code)
+    bias, nb, jj, ra, s2, s3 = model_args(P, T)
+    b = LAW0
+    law = (vec(P, T, b), vec(P, T, b + 1), vec(P, T, b + 2), vec(P, T, b + 3), mat(P, T, b + 4),
+           vec(P, T, b + 5))
+    ad_w, bd_w, ad_e, bd_e = mat(P, T, b + 6), mat(P, T, b + 7), mat(P, T, b + 8), mat(P, T, b + 9)
+    outs = (vec(O, OT, 0), vec(O, OT, 1), vec(O, OT, 2), vec(O, OT, 3), vec(O, OT, 4), vec(O, OT, 5),
+            vec(O, OT, 6), vec(O, OT, 7), vec(O, OT, 8), vec(O, OT, 9), mat(O, OT, 10), mat(O, OT, 11),
+            vec(O, OT, 12))
     n, m = q.shape[0], ra.shape[0]
-    p = outs[10].shape[1]
+    p = yd0e0.shape[0]
     d = np.empty((4, n))
-    sine_ramp_rows(t, 3, tp[0], tp[1], tp[2], tp[3], tp[4], tp[5], tp[6], d)
+    traj_rows(t, 3, tb, tt, tpow, d)
     psfb_sampled_eval(d, xc, q, th, f, yd0e0, lk, bias, nb, jj, ra, s2, s3, law, outs, xdot)
-    ad_w, bd_w, ad_e, bd_e = zoh
     e = outs[0]
     o_eps = n + 2 * p
     new_w = np.empty(n)
@@ -197,18 +207,21 @@ class SampledPSFB(AdaptiveLinkLaw):
 
     # ------------------------------------------------------------------ the law
     def _kernel_args(self):
-        """Arguments of psfb_sampled_eval/step that do not change from period to period."""
+        """Arguments of psfb_sampled_eval that do not change from period to period (tuples of
+        views of the law pack), and the packs the fused step takes."""
         if getattr(self, "_kargs", None) is None:
             mdl, m, n = self.model, self.model.m, self.model.n
             p = len(mdl.link_model.param_names)
-            law = (self.kf, self.kappa, self.kv, self.gamma1, np.ascontiguousarray(self.a0),
-                   np.array([self.kf1, self.kf2]))
-            outs = tuple(np.zeros(s) for s in (n, n, p, m, m, m, m, m, m, 2 * m, (n, p), (n, p), m))
             lin = {name: (ad, bd) for _, ad, bd, name in self._linear}
-            zoh = tuple(np.ascontiguousarray(v) for v in (*lin["w"], *lin["eps0"]))
-            self._kargs = (self.link.kargs, mdl.bias_params(), mdl.null_vector,
-                           np.ascontiguousarray(mdl.jj, dtype=float), mdl.r_a, self.s2, self.s3, law)
-            self._outs, self._zoh, self._xdot = outs, zoh, np.zeros(self.layout.size)
+            extra = [self.kf, self.kappa, self.kv, self.gamma1, self.a0, np.array([self.kf1, self.kf2]),
+                     *lin["w"], *lin["eps0"]]
+            self._pack = law_pack(self.link, mdl, self.s2, self.s3, extra)
+            v = self._pack.views
+            law = tuple(v[LAW0:LAW0 + 6])
+            self._opack = Pack([np.zeros(s) for s in (n, n, p, m, m, m, m, m, m, 2 * m, (n, p), (n, p), m)])
+            self._outs = tuple(self._opack.views)
+            self._xdot = np.zeros(self.layout.size)
+            self._kargs = (self.link.kargs, *v[10:16], law)
         return self._kargs
 
     _OUT_NAMES = ("e", "ef", "phr", "f_d", "eta_f", "g", "omega_d", "z", "tau", "ph1_dot", "yd", "ydd", "f0")
@@ -230,11 +243,12 @@ class SampledPSFB(AdaptiveLinkLaw):
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
         if self.xc is None:
             self.reset(meas)
-        args = self._kernel_args()
+        self._kernel_args()
+        pk, op, tr = self._pack, self._opack, self.traj
         psfb_sampled_step(float(t), self.xc, np.asarray(meas.q, dtype=float),
                           np.asarray(meas.theta, dtype=float), np.asarray(meas.tension, dtype=float),
-                          self.yd0e0, *args, self._outs, self._xdot, self._zoh, self.period_s,
-                          self.traj.params())
+                          self.yd0e0, pk.buf, pk.tab, self.link.code, op.buf, op.tab, self._xdot,
+                          self.period_s, tr.tb, tr.tt, tr.power)
         return TendonCommand(tau=self._outs[8].copy())
 
     # ------------------------------------------------------------------ ContinuousLaw

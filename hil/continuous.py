@@ -93,10 +93,14 @@ class ClosedLoop:
         if self.progress is not None and t >= self._next_report:
             self._next_report += self.report_every
             self.progress(t, self.nfev)
-        xp, xc = self.split(z)
-        meas = measure(self.plant, t, xp)
-        u, xcd = self.law.dynamics(t, xc, meas)
-        return np.concatenate([self.plant.deriv(xp, u), xcd])
+        npl, n, m = self.np, self.plant.n, self.plant.m
+        xp = z[:npl]
+        f = self.plant.tension(xp)
+        u, xcd = self.law.rhs_arrays(t, z[npl:], xp[:n], xp[n:2 * n], xp[2 * n:2 * n + m], xp[2 * n + m:], f)
+        out = np.empty(z.shape[0])
+        out[:npl] = self.plant.deriv(xp, u)
+        out[npl:] = xcd
+        return out
 
     def output(self, t, z):
         xp, xc = self.split(z)

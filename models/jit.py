@@ -23,6 +23,7 @@ import time
 from typing import Callable
 
 import numba
+import numpy as np
 
 # numba's own "off" switch (NUMBA_DISABLE_JIT=1): decorators then return the function itself
 JIT_ENABLED = not numba.config.DISABLE_JIT
@@ -99,3 +100,52 @@ def warm_up(stream=sys.stderr, quiet: bool = False) -> dict:
         print(f"compiled {compiled} kernel specialisations in {dt:.1f} s "
               f"(cached in __pycache__ for the next run)", file=stream, flush=True)
     return {"seconds": dt, "compiled": compiled, "families": len(_WARMUPS)}
+
+
+class Pack:
+    """Arrays of one dtype laid out in one flat buffer, with a table of (offset, d0, d1, d2).
+
+    A fused step kernel that took its parameters as tuples of arrays spent more time in numba's
+    argument unboxing (~0.2 us per array, ~50 arrays) than in its arithmetic; it takes a pack as
+    two arguments (`buf`, `tab`) instead and rebuilds views with `vec`, `mat`, `cube` (free in
+    compiled code). `views[k]` is the k-th array as a view of the buffer: writing to it changes
+    what the kernel sees."""
+
+    def __init__(self, arrays, dtype=np.float64):
+        arrays = [np.asarray(a, dtype=dtype) for a in arrays]
+        self.tab = np.zeros((len(arrays), 4), dtype=np.int64)
+        off = 0
+        for k, a in enumerate(arrays):
+            if a.ndim > 3:
+                raise ValueError("Pack holds arrays of up to 3 dimensions")
+            shape = a.shape + (0,) * (3 - a.ndim)
+            self.tab[k] = (off, *shape) if a.ndim else (off, 1, 0, 0)
+            off += a.size
+        self.buf = np.zeros(max(off, 1), dtype=dtype)
+        self.views = []
+        for k, a in enumerate(arrays):
+            o = int(self.tab[k, 0])
+            v = self.buf[o:o + a.size].reshape(a.shape)
+            v[...] = a
+            self.views.append(v)
+
+
+@kernel
+def vec(buf, tab, k):
+    """Entry k of a Pack as a 1-D view."""
+    o = tab[k, 0]
+    return buf[o:o + tab[k, 1]]
+
+
+@kernel
+def mat(buf, tab, k):
+    """Entry k of a Pack as a 2-D view."""
+    o = tab[k, 0]
+    return buf[o:o + tab[k, 1] * tab[k, 2]].reshape((tab[k, 1], tab[k, 2]))
+
+
+@kernel
+def cube(buf, tab, k):
+    """Entry k of a Pack as a 3-D view."""
+    o = tab[k, 0]
+    return buf[o:o + tab[k, 1] * tab[k, 2] * tab[k, 3]].reshape((tab[k, 1], tab[k, 2], tab[k, 3]))

@@ -28,7 +28,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.polynomial import polynomial as P
 
-from models.jit import kernel, register_warmup
+from models.jit import Pack, cube, kernel, register_warmup, vec
 from models.validate import ConfigError, as_float, require
 
 
@@ -134,6 +134,8 @@ class Trajectory:
         self.power = f([lk.ramp_power for lk in self.links], dtype=np.int64)
         self.phase = f([lk.phase_rad for lk in self.links], dtype=float)
         self.offset = f([lk.offset_rad for lk in self.links], dtype=float)
+        pk = Pack([self.amp, self.omega, self.ramp_a, self.phase, self.offset, self.polys])
+        self.tb, self.tt = pk.buf, pk.tab          # what the fused step kernels take (traj_rows)
 
     def params(self) -> tuple:
         """The kernel's trajectory arguments (what a law's fused step kernel takes)."""
@@ -170,10 +172,18 @@ class Trajectory:
         return out
 
 
+@kernel
+def traj_rows(t, order, tb, tt, power, out):
+    """sine_ramp_rows from a Trajectory's pack (tb, tt) and its power array."""
+    return sine_ramp_rows(t, order, vec(tb, tt, 0), vec(tb, tt, 1), vec(tb, tt, 2), power,
+                          vec(tb, tt, 3), vec(tb, tt, 4), cube(tb, tt, 5), out)
+
+
 def _warm():
     tr = Trajectory([SineRamp(0.5, 1.0, 1.0, 3)])
     tr.eval(0.1, 4)
     tr.eval(0.1 + 1e-30j, 4)
+    traj_rows(0.1, 4, tr.tb, tr.tt, tr.power, np.empty((5, 1)))
 
 
 register_warmup("trajectory", _warm)
