@@ -263,15 +263,30 @@ def fsfb_l_rate_into(jj, ra, qd, thd, out):
 
 
 @kernel
+def fsfb_out_views(buf, n, m):
+    """The signals of fsfb_eval as views of one flat buffer (one argument to unbox, not 15):
+    (tau, tbd, eta_f, eta_theta, f_d, Omega_1, Omega_2_hat, G, f_t, l-sized..) in the order
+    of _OUT_NAMES; r, e, q' have n entries, the others m."""
+    o = 0
+    views = []
+    for k in range(15):
+        size = n if (k == 9 or k == 10 or k == 11) else m
+        views.append(buf[o:o + size])
+        o += size
+    return (views[0], views[1], views[2], views[3], views[4], views[5], views[6], views[7],
+            views[8], views[9], views[10], views[11], views[12], views[13], views[14])
+
+
+@kernel
 def fsfb_eval(t, tp, xc, q, qd_m, th, thd_m, ftm, have_qd, have_thd, kv, mdl, fp, sp, outs, xdot):
     """Everything FSFB computes at time t (trajectory rows by sine_ramp_rows, tp the
     trajectory's params()): outs = (tau, tbd, eta_f, eta_theta, f_d, Omega_1, Omega_2_hat, G,
-    f_t, r, e, q', theta', d_hat, l) and x_c' into xdot. d_hat: derivative of theta_bar_d
+    f_t, r, e, q', theta', d_hat, l) (fsfb_out_views of the flat buffer outs) and x_c' into xdot. d_hat: derivative of theta_bar_d
     along the estimated state derivative (known direction, q'' = -N_hat), one complex step."""
     jj, ra, s2, s3 = mdl[2], mdl[3], mdl[4], mdl[5]
     ktheta, kr2, b_hat, j_hat, wc = sp[0], sp[1], sp[2], sp[3], sp[4]
-    tau, tbd, eta_f, eta_th, f_d, om1, om2h, g, ft, r, e, qd, thd, d_hat, l = outs
     n, m = q.shape[0], ra.shape[0]
+    tau, tbd, eta_f, eta_th, f_d, om1, om2h, g, ft, r, e, qd, thd, d_hat, l = fsfb_out_views(outs, n, m)
     d = np.zeros((5, n))
     sine_ramp_rows(t, 4, tp[0], tp[1], tp[2], tp[3], tp[4], tp[5], tp[6], d)
     fsfb_velocities_into(xc, q, qd_m, th, thd_m, have_qd, have_thd, kv, qd, thd)
@@ -377,8 +392,8 @@ class FSFB(ContinuousLaw):
                             c(self.s2), c(self.s3), c(mdl.bias_params()), c(mdl.null_vector)),
                            (c(self.alpha), c(self.kp), c(self.kf), float(self.kr1), c(self.phi_hat)),
                            (c(self.ktheta), float(self.kr2), c(self.b_hat), c(self.j_hat), float(self.wc)))
-            sizes = {"r": n, "e": n, "qd": n}
-            self._outs = tuple(np.zeros(sizes.get(k, m)) for k in _OUT_NAMES)
+            self._buf = np.zeros(3 * n + 12 * m)
+            self._outs = fsfb_out_views(self._buf, n, m)
             self._xdot = np.zeros(self.layout.size)
             lin = {name: (ad, bd) for _, ad, bd, name in self._linear}
             self._zoh = tuple(c(v) for v in (*lin["zq"], *lin["zth"]))
@@ -476,7 +491,7 @@ class FSFB(ContinuousLaw):
         xdot = np.zeros(self.layout.size)
         kv = float(self.kv_sampled if sampled else self.wc)
         fsfb_eval(float(t), self.traj.params(), np.ascontiguousarray(xc, dtype=float),
-                  *self._meas_args(meas), kv, mdl, fp, sp, self._outs, xdot)
+                  *self._meas_args(meas), kv, mdl, fp, sp, self._buf, xdot)
         return xdot
 
     def evaluate(self, t, xc, meas, sampled=False):
@@ -518,7 +533,7 @@ class FSFB(ContinuousLaw):
             self.reset(meas)
         mdl, fp, sp = self._kernel_args()
         fsfb_step(float(t), self.traj.params(), self.xc, *self._meas_args(meas), float(self.kv_sampled),
-                  mdl, fp, sp, self._outs, self._xdot, self._zoh, self.period_s)
+                  mdl, fp, sp, self._buf, self._xdot, self._zoh, self.period_s)
         return TendonCommand(tau=self._outs[0].copy())
 
     def linear_input(self, name, t, xc, meas, u):
@@ -639,7 +654,8 @@ def _warm():
     sp = (f(m), 1.0, f(m), f(m) * 1e-4, 500.0)
     tp = (np.full(n, 0.5), np.full(n, 0.5), np.full(n, 0.3), np.full(n, 3, dtype=np.int64),
           np.zeros(n), np.zeros(n), np.zeros((n, 7, 19)))
-    outs = tuple(np.zeros(n if k in ("r", "e", "qd") else m) for k in _OUT_NAMES)
+    outs = np.zeros(3 * n + 12 * m)
+    fsfb_out_views(outs, n, m)
     xc, q, th, ft = np.zeros(n + m), np.full(n, 0.1), np.zeros(m), np.full(m, 5.0)
     zoh = (np.eye(n), np.eye(n), np.eye(m), np.eye(m))
     for have in (False, True):

@@ -119,22 +119,38 @@ def obs_first_step(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, x2d, eta_
     (m,), of the inputs' dtype (type-generic: float64 or complex128):
         eta_f = f_t(l) - f_d,  Omega_0 = G J_j (q_d' + a1 e + a2 e_f) - F_0,
         K_f = k_f + k_n3 ||J_j||_2^2 + k_n2 ||Omega_1||_F^2,  x2d = (-K_f eta_f - Omega_0)/(G R_a)."""
+    n, m, p = e.shape[0], ra.shape[0], phr.shape[0]
+    ws = _obs_workspace(n, m, p, e[0])
+    obs_first_step_ws(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, x2d, eta_f, g, omega0, kf,
+                      f_d, ws)
+
+
+@kernel
+def _obs_workspace(n, m, p, like):
+    """Scratch of obs_first_step_ws of the dtype of `like`: (f0, Y_d, Y_d', tmp, s, v)."""
+    z = 0.0 * like
+    return (np.full(m, z), np.full((n, p), z), np.full((n, p), z), np.full(2 * n + m, z),
+            np.full(m + 1, z), np.full(n, z))
+
+
+@kernel
+def obs_first_step_ws(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, x2d, eta_f, g, omega0, kf,
+                      f_d, ws):
+    """obs_first_step with its scratch ws (_obs_workspace) given."""
     kf0, kfc, kn2 = lp[0], lp[1], lp[2]
     a1, a2 = lk[1], lk[2]
-    n, m, p = e.shape[0], ra.shape[0], phr.shape[0]
-    dt = e.dtype
-    f0 = np.zeros(m, dtype=dt)          # zeros: desired_tension_into reads out[0] for its dtype
-    for r in range(m):
+    n, m = e.shape[0], ra.shape[0]
+    f0, yd, ydd, tmp, s, v = ws
+    for r in range(m):                  # zeros: desired_tension_into reads out[0] for its dtype
         f_d[r] = 0.0
-    desired_tension_into(lk, bias, nb, d, e, ef, phr, np.empty((n, p), dtype=dt),
-                         np.empty((n, p), dtype=dt), np.zeros(2 * n + m, dtype=dt),
-                         np.empty(m + 1, dtype=dt), f_d, f0)
-    v = np.empty(n, dtype=dt)
+        f0[r] = 0.0
+    tmp[:] = 0.0
+    desired_tension_into(lk, bias, nb, d, e, ef, phr, yd, ydd, tmp, s, f_d, f0)
     for i in range(n):
         v[i] = d[1, i] + a1[i] * e[i] + a2[i] * ef[i]
     nrm = 0.0 * e[0]
     if kn2 != 0.0:
-        om1 = np.empty((m, n), dtype=dt)
+        om1 = np.empty((m, n), dtype=e.dtype)
         obs_omega1_into(lk, bias, nb, jj, s2, s3, d, e, ef, phr, l, om1)
         for r in range(m):
             for c in range(n):
@@ -155,29 +171,33 @@ def obs_first_step(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, x2d, eta_
 
 
 @kernel
-def obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, vef, vphr, vl, h, re, der):
+def obs_cs_workspace(n, m, p):
+    """Complex scratch of obs_cs: (z_d, z_e, z_ef, z_phr, z_l, outputs (6, m), first-step ws)."""
+    z = 0.0 + 0.0j
+    return (np.full((4, n), z), np.full(n, z), np.full(n, z), np.full(p, z), np.full(m, z),
+            np.full((6, m), z), _obs_workspace(n, m, p, z))
+
+
+@kernel
+def obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, vef, vphr, vl, h, re, der, cw):
     """One complex step of obs_first_step at the real point (d, e, e_f, phi_hat_r, l) along
     the real direction (vd, ve, vef, vphr, vl): re = (x2d, eta_f, G, Omega_0, K_f, f_d) (real
-    parts, each (m,)), der = d x2d / ds = Im x2d(x + i h v) / h."""
+    parts, each (m,)), der = d x2d / ds = Im x2d(x + i h v) / h. cw: obs_cs_workspace."""
     n, m, p = e.shape[0], ra.shape[0], phr.shape[0]
-    zd = np.empty((4, n), dtype=np.complex128)
+    zd, ze, zef, zphr, zl, co, ws = cw
     for k in range(4):
         for i in range(n):
             zd[k, i] = complex(d[k, i], h * vd[k, i])
-    ze = np.empty(n, dtype=np.complex128)
-    zef = np.empty(n, dtype=np.complex128)
     for i in range(n):
         ze[i] = complex(e[i], h * ve[i])
         zef[i] = complex(ef[i], h * vef[i])
-    zphr = np.empty(p, dtype=np.complex128)
     for j in range(p):
         zphr[j] = complex(phr[j], h * vphr[j])
-    zl = np.empty(m, dtype=np.complex128)
     for r in range(m):
         zl[r] = complex(l[r], h * vl[r])
-    co = np.zeros((6, m), dtype=np.complex128)
-    obs_first_step(lk, bias, nb, jj, ra, s2, s3, lp, zd, ze, zef, zphr, zl,
-                   co[0], co[1], co[2], co[3], co[4], co[5])
+    co[:, :] = 0.0
+    obs_first_step_ws(lk, bias, nb, jj, ra, s2, s3, lp, zd, ze, zef, zphr, zl,
+                      co[0], co[1], co[2], co[3], co[4], co[5], ws)
     for k in range(6):
         for r in range(m):
             re[k][r] = co[k, r].real
@@ -244,6 +264,14 @@ def obs_x2d_l_jacobian_into(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, 
     """X_l = d x2d / d l (m x m) by complex step of obs_first_step: one step along ones when
     x2d_i depends on l_i only (k_n2 = 0; full False), else one step per column."""
     n, m, p = e.shape[0], ra.shape[0], phr.shape[0]
+    return obs_x2d_l_jacobian_ws(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, full, out,
+                                 obs_cs_workspace(n, m, p))
+
+
+@kernel
+def obs_x2d_l_jacobian_ws(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, full, out, cw):
+    """obs_x2d_l_jacobian_into with the obs_cs workspace given."""
+    n, m, p = e.shape[0], ra.shape[0], phr.shape[0]
     vd = np.zeros((4, n))
     ve = np.zeros(n)
     vphr = np.zeros(p)
@@ -255,23 +283,23 @@ def obs_x2d_l_jacobian_into(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, 
             out[r, c] = 0.0
     if not full:
         vl[:] = 1.0
-        obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, ve, vphr, vl, CS_H, re, der)
+        obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, ve, vphr, vl, CS_H, re, der, cw)
         for r in range(m):
             out[r, r] = der[r]
         return out
     for c in range(m):
         vl[:] = 0.0
         vl[c] = 1.0
-        obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, ve, vphr, vl, CS_H, re, der)
+        obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, ve, vphr, vl, CS_H, re, der, cw)
         for r in range(m):
             out[r, c] = der[r]
     return out
 
 
 @kernel
-def obs_eval(d, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, u, outs, xdot):
-    """Everything PSFBObserver computes at one instant (module docstring) from the trajectory
-    rows d = [q_d .. q_d^(4)], x_c = [w, I_1, I_2, x2_hat] and the measured (q, f_t): the
+def obs_eval(t, tp, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, u, outs, xdot):
+    """Everything PSFBObserver computes at time t (module docstring) from the trajectory
+    rows d = [q_d .. q_d^(4)] (sine_ramp_rows, tp: Trajectory.params()), x_c = [w, I_1, I_2, x2_hat] and the measured (q, f_t): the
     signals into outs = (e, ef, phr, yd, ydd, l, x2d, eta_f, g, omega0, kf, f_d, x2d_known,
     omega6, omega7, eta_b, obs0, omega5, kb, tau) and x_c' into xdot, with the applied torque
     u in (3.83) (u of size 0: u = tau). X_0, X_eta, X_l by complex steps of obs_first_step."""
@@ -280,6 +308,9 @@ def obs_eval(d, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, u, outs, xdo
     kn2, kb0, kn4, jv, bv = lp[2], lp[3], lp[4], lp[5], lp[6]
     n, m, p = q.shape[0], ra.shape[0], phr.shape[0]
     o_x2 = n + 2 * p
+    d = np.empty((5, n))
+    sine_ramp_rows(t, 4, tp[0], tp[1], tp[2], tp[3], tp[4], tp[5], tp[6], d)
+    cw = obs_cs_workspace(n, m, p)
     xdot[:] = 0.0                       # link_rates_into reads its outputs' first entry
     obs_args_into(lk, s2, s3, d, xc, q, ft, yd0e0, e, ef, yd, ydd, phr, l)
     # the first step and X_0 (known direction) in one complex step
@@ -290,18 +321,18 @@ def obs_eval(d, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, u, outs, xdo
     vl = np.empty(m)
     obs_known_direction_into(lk, jj, d, e, ef, vd, ve, vef, vl)
     obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, vef, vphr, vl, CS_H,
-           (x2d, eta_f, g, omega0, kf, f_d), x0)
+           (x2d, eta_f, g, omega0, kf, f_d), x0, cw)
     # X_eta column by column: Omega_6 = -X_eta (3.85)
     re = (np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m))
     der = np.empty(m)
     vd[:, :] = 0.0
     for j in range(n):
         obs_eta_direction_into(lk, jj, j, yd, ve, vef, vphr, vl)
-        obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, vef, vphr, vl, CS_H, re, der)
+        obs_cs(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, vd, ve, vef, vphr, vl, CS_H, re, der, cw)
         for r in range(m):
             omega6[r, j] = -der[r]
     # Omega_7 = -X_l R_a
-    obs_x2d_l_jacobian_into(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, kn2 != 0.0, omega7)
+    obs_x2d_l_jacobian_ws(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, kn2 != 0.0, omega7, cw)
     for r in range(m):
         for c in range(m):
             omega7[r, c] = -omega7[r, c] * ra[c]
@@ -338,9 +369,7 @@ def obs_step(t, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, outs, xdot, 
     ContinuousLaw rule in place: w by its exact ZOH (e held), I_1, I_2, x2_hat by the forward
     rectangle."""
     n = q.shape[0]
-    d = np.empty((5, n))
-    sine_ramp_rows(t, 4, tp[0], tp[1], tp[2], tp[3], tp[4], tp[5], tp[6], d)
-    obs_eval(d, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, np.empty(0), outs, xdot)
+    obs_eval(t, tp, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, np.empty(0), outs, xdot)
     ad_w, bd_w = zoh
     e = outs[0]
     new_w = np.empty(n)
@@ -479,7 +508,7 @@ class PSFBObserver(AdaptiveLinkLaw):
         args = self._kernel_args()
         xdot = np.zeros(self.layout.size)
         uu = np.empty(0) if u is None else np.ascontiguousarray(u, dtype=float)
-        obs_eval(self.traj.eval(t, 4), np.ascontiguousarray(xc, dtype=float),
+        obs_eval(float(t), self.traj.params(), np.ascontiguousarray(xc, dtype=float),
                  np.ascontiguousarray(meas.q, dtype=float), np.ascontiguousarray(meas.tension, dtype=float),
                  self.yd0e0, *args, uu, self._outs, xdot)
         return xdot
@@ -619,7 +648,7 @@ def _warm():
         obs_step(0.01, xc, np.zeros(n), np.full(m, 5.0), np.zeros(p), *args, lp, outs, xdot,
                  (np.eye(n), np.eye(n)), 1e-3, tp)
         d = np.full((5, n), 0.1)
-        obs_eval(d, xc, np.zeros(n), np.full(m, 5.0), np.zeros(p), *args, lp, np.ones(m), outs, xdot)
+        obs_eval(0.01, tp, xc, np.zeros(n), np.full(m, 5.0), np.zeros(p), *args, lp, np.ones(m), outs, xdot)
         for dt in (np.float64, np.complex128):
             e, ph, l = np.ones(n, dtype=dt), np.ones(p, dtype=dt), np.ones(m, dtype=dt)
             dd = np.ones((4, n), dtype=dt)
