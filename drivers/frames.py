@@ -37,7 +37,7 @@ import numpy as np
 from cantools.autosar.end_to_end import compute_profile2_crc
 
 from drivers import codec_kernels as ck
-from models.jit import register_warmup
+from models.jit import kernel, register_warmup
 
 
 class Profile2Crc:
@@ -224,6 +224,26 @@ class FrameSet:
 
 
 _STATUS = ("ok", "crc", "dlc")
+A_MASK, A_PENDING, A_FULL, A_OK = 0, 1, 2, 3          # SetAssembler.st; A_OK + status: counts
+A_INCOMPLETE = A_OK + 3
+A_COUNTER, A_BAD = 7, 8                              # outputs of the core's frame kernel
+A_SLOT = 10
+
+
+@kernel
+def feed_ok_kernel(ast, slot, counter):
+    """SetAssembler.feed_ok on its state array: True when the set completed."""
+    ast[A_OK] += 1
+    if ast[A_PENDING] >= 0 and counter != ast[A_PENDING]:
+        ast[A_INCOMPLETE] += 1
+        ast[A_MASK] = 0
+    ast[A_PENDING] = counter
+    ast[A_MASK] |= np.int64(1) << slot
+    if ast[A_MASK] != ast[A_FULL]:
+        return False
+    ast[A_MASK] = 0
+    ast[A_PENDING] = -1
+    return True
 
 
 class SetAssembler:
@@ -242,11 +262,15 @@ class SetAssembler:
         self.frames = frames
         self.slot = {name: i for i, name in enumerate(self.needed)}
         self.full = (1 << len(self.needed)) - 1
-        self.mask = 0
-        self.pending_counter = -1
-        self._counts = [0, 0, 0, 0]          # ok, crc, dlc, incomplete_sets
+        # the state on one int array (the controller core's frame kernel updates it in place):
+        # mask, pending counter, full mask, counts ok/crc/dlc/incomplete, then slot by message index
+        self.st = np.zeros(A_SLOT + (len(frames.by_index) if frames is not None else 0), dtype=np.int64)
+        self.st[A_PENDING], self.st[A_FULL] = -1, self.full
+        self.st[A_SLOT:] = -1
         if frames is not None:
             self.mi = [frames[n].mi for n in self.needed]
+            for i, mi in enumerate(self.mi):
+                self.st[A_SLOT + mi] = i
             self.vals = np.zeros((len(frames.by_index), frames.cdb.maxsig), dtype=np.int64)
 
     def bind(self, classifier: "FrameClassifier") -> None:
@@ -254,29 +278,29 @@ class SetAssembler:
         self.vals = classifier.last_values
 
     @property
+    def mask(self) -> int:
+        return int(self.st[A_MASK])
+
+    @property
+    def pending_counter(self) -> int:
+        return int(self.st[A_PENDING])
+
+    @property
     def counts(self) -> dict:
-        c = self._counts
-        return {"ok": c[0], "crc": c[1], "dlc": c[2], "incomplete_sets": c[3]}
+        c = self.st
+        return {"ok": int(c[A_OK]), "crc": int(c[A_OK + 1]), "dlc": int(c[A_OK + 2]),
+                "incomplete_sets": int(c[A_OK + 3])}
 
     @property
     def pending(self) -> dict:
         return {n: True for i, n in enumerate(self.needed) if self.mask >> i & 1}
 
     def count(self, status: int) -> None:
-        self._counts[status] += 1
+        self.st[A_OK + status] += 1
 
     def feed_ok(self, slot: int, counter: int) -> bool:
         """An ok frame of needed message `slot`; True when it completed the set."""
-        self._counts[0] += 1
-        if self.pending_counter >= 0 and counter != self.pending_counter:
-            self._counts[3] += 1
-            self.mask = 0
-        self.pending_counter = counter
-        self.mask |= 1 << slot
-        if self.mask != self.full:
-            return False
-        self.mask, self.pending_counter = 0, -1
-        return True
+        return feed_ok_kernel(self.st, slot, counter)
 
     def collect(self, name: str, status: str, counter: int, values: dict) -> bool:
         """True when the set is complete (its raw values then in self.vals)."""
@@ -284,7 +308,7 @@ class SetAssembler:
         if slot is None:
             return False
         if status != "ok":
-            self._counts[_STATUS.index(status)] += 1
+            self.count(_STATUS.index(status))
             return False
         codec = self.frames[name]
         row = self.vals[codec.mi]

@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 
 import can
+import numpy as np
 
 from drivers.frames import FrameSet, SetAssembler
 
@@ -86,6 +87,7 @@ class VoltageAmplifier:
 class MaglevLayout:
     sensor_messages: tuple = ("RIG_GapSensor", "RIG_CoilCurrent")
     command_messages: tuple = ("CTRL_CoilVoltage",)
+    commands: tuple = (("CTRL_CoilVoltage", "Voltage"),)      # (message, signal) per amplifier axis
     m: int = 1                         # amplifier axes (CTRL_AmpEnable.Enable_1)
 
 
@@ -100,6 +102,9 @@ class MaglevCodec:
         self.gap, self.current, self.amp = gap, current, amplifier
         self.l_pm = float(pm_thickness_m)
         self.channel = channel
+        self._cmd = self.frames["CTRL_CoilVoltage"]
+        self._cmd_raw = np.zeros_like(self._cmd.raw)          # raw values in signal order, Voltage set per call
+        self._v_col = self._cmd.signal_index["Voltage"]
 
     def message(self, name: str, values: dict, counter: int) -> can.Message:
         return self.frames.message(name, values, counter, self.channel)
@@ -123,7 +128,8 @@ class MaglevCodec:
     def encode_command(self, counter: int, volts: float) -> tuple[list[can.Message], int, bool]:
         """(frames, code sent, clamped at the supply)."""
         code, clamped = self.amp.code(volts)
-        return [self.message("CTRL_CoilVoltage", {"Voltage": code}, counter)], code, clamped
+        self._cmd_raw[self._v_col] = code
+        return [self.frames.message_raw(self._cmd, self._cmd_raw, counter, self.channel)], code, clamped
 
 
 class MaglevSensorAssembler(SetAssembler):

@@ -297,12 +297,17 @@ class SensorAssembler(SetAssembler):
 
 
 def _warm_up() -> None:
+    from drivers.frames import FrameClassifier
     enc, cells = Encoder(), [LoadCell() for _ in range(4)]
     codec = TendonRigCodec(2, 4, enc, cells, Amplifier())
     asm = SensorAssembler(codec)
     for f in codec.sensor_messages(1, np.zeros(2), np.zeros(4), np.ones(4)):
         d = codec.frames.decode(f.arbitration_id, bytes(f.data))
         asm.feed(d.name, d.status, d.counter, d.values)
+    # the nodes' layout: values bound to a classifier's rows (a non-contiguous view)
+    asm.bind(FrameClassifier(codec.frames))
+    n, m = 2, 4
+    asm.values_into(np.empty(n), np.empty(m), np.empty(m), np.zeros(m, dtype=bool))
     cur, codes, tau = np.zeros(4), np.zeros(4, dtype=np.int64), np.zeros(4)
     command_codes_kernel(np.zeros(4), codec.apar, cur, codes, tau, np.zeros(4, dtype=np.int64))
     codec.command_messages(1, codes)

@@ -11,13 +11,104 @@ import numpy as np
 
 from controllers.base import Controller
 from drivers.canio import new_transport_counts, transport_summary
-from drivers.frames import FRAME_CLASSES, FrameClassifier
-from drivers.tendon_rig import SensorAssembler, TendonRigCodec, command_codes_kernel
-from hil.supervisor import FAULT_CODES, Limits, SupervisionSettings, Supervisor
+from drivers import codec_kernels as ck
+from drivers.frames import (A_BAD, A_COUNTER, A_OK, A_SLOT, FRAME_CLASSES, FrameClassifier,
+                            feed_ok_kernel)
+from drivers.tendon_rig import (SensorAssembler, TendonRigCodec, command_codes_kernel, pack_channels,
+                                sensor_values)
+from hil.supervisor import FAULT_CODES, Limits, SupervisionSettings, Supervisor, all_finite, sup_frame, sup_measure
+from models.jit import kernel, register_warmup
 from models.signals import TendonMeasurement
+from models.trajectory import Trajectory, sine_ramp_rows
 
 CTRL_STATES = {"INIT": 0, "READY": 1, "RUNNING": 2, "DONE": 3, "FAULT": 4, "DRYRUN": 5, "ARMED": 6,
                "SAFE_STOP": 7}
+
+# rx_frame's result: class | R_FIRST | R_COMPLETE | (frames in the E2E window + 2) << R_TOTAL
+R_CLASS, R_FIRST, R_COMPLETE, R_TOTAL = 15, 16, 32, 8
+
+
+@kernel
+def rx_frame(mi, data, lay, flt, glob, st, cnt, ast, sup_slot, si, sf, now, k, mark):
+    """One received frame in one call: E2E classification (codec_kernels.classify), the
+    supervisor's part (hil/supervisor.py sup_frame: last-ok time, E2E error window) and the
+    sensor-set assembly (drivers/frames.py SetAssembler on its state array `ast`: crc/dlc
+    counted, an ok frame fed with its alive counter, which goes to ast[A_COUNTER]; the frame's
+    error count to ast[A_BAD]). mi: message index, -1 for an unknown (or ignored) id."""
+    first = 0
+    if mi < 0:
+        cnt[ck.C_UNKNOWN] += 1
+        cls = ck.C_UNKNOWN
+        lost = 0
+        slot = -1
+    else:
+        lost0 = cnt[7]
+        cls = ck.classify(mi, data, lay, flt, glob, st, cnt)
+        if cls >= ck.FIRST:
+            cls -= ck.FIRST
+            first = R_FIRST
+        lost = cnt[7] - lost0
+        slot = sup_slot[mi]
+    bad = (cls != ck.C_OK) + max(0, lost)
+    ast[A_BAD] = bad
+    total = sup_frame(slot, cls == ck.C_OK, bad, now, k, mark, si, sf)
+    out = cls | first | ((total + 2) << R_TOTAL)
+    if mi >= 0:
+        aslot = ast[A_SLOT + mi]
+        if aslot >= 0:
+            if cls == ck.C_CRC or cls == ck.C_DLC:
+                ast[A_OK + cls] += 1
+            elif cls == ck.C_OK:
+                cs = lay[mi, 0, ck.M_COUNTER]
+                maxsig = (st.shape[1] - ck.ST_VALS) // 4
+                counter = st[mi, ck.ST_VALS + (cs if cs >= 0 else maxsig - 1)]
+                ast[A_COUNTER] = counter
+                if feed_ok_kernel(ast, aslot, counter):
+                    out |= R_COMPLETE
+    return out
+
+
+@kernel
+def tendon_set(st, chan, unw, wire_bits, fpar, rec, sat, r, n, m, measure, k, amps_on, slack, lp):
+    """A complete tendon sensor set: channels of the classifier's last accepted values
+    (drivers/tendon_rig.py sensor_values) into results row r (REC_COLUMNS), then, if
+    `measure`, the supervisor's limits (sup_measure: its code, 0 = fine)."""
+    ms = (st.shape[1] - ck.ST_VALS) // 4
+    vals = st[:, ck.ST_VALS + ms:ck.ST_VALS + 2 * ms]
+    row = rec[r]
+    q = row[1:1 + n]
+    ten = row[1 + 3 * n + m:1 + 3 * n + 2 * m]
+    sensor_values(vals, chan, unw, wire_bits, fpar, q, row[1 + 3 * n:1 + 3 * n + m], ten, sat[r])
+    if measure:
+        return sup_measure(k, ten, q, amps_on, slack, lp)
+    return 0
+
+
+@kernel
+def tendon_answer(tau_req, check, t, rec, r, n, apar, currents, codes, clamp_counts, pack, chan, raw, msgs,
+                  counter, out, lay, glob, use_traj, qd_rows, amp, omega, ramp_a, power, phase, offset, polys):
+    """The period's answer into results row r: 1 (nothing done) if `check` and the law's torques
+    are not all finite; else set-point codes and the torque the amplifier will produce
+    (command_codes_kernel), the command frames packed into out (if `pack`: pack_channels'
+    result, 0 = ok, is returned), t, q_d (the trajectory kernel, if use_traj), e = q_d - q,
+    tau_requested."""
+    if check and not all_finite(tau_req):
+        return 1
+    m = tau_req.shape[0]
+    row = rec[r]
+    command_codes_kernel(tau_req, apar, currents, codes, row[1 + 3 * n + 2 * m:1 + 3 * n + 3 * m], clamp_counts)
+    err = 0
+    if pack:
+        err = pack_channels(codes, 0, 0, chan, raw, msgs, counter, out, lay, glob)
+    row[0] = t
+    if use_traj:
+        sine_ramp_rows(t, 0, amp, omega, ramp_a, power, phase, offset, polys, qd_rows)
+        for j in range(n):
+            row[1 + n + j] = qd_rows[0, j]
+            row[1 + 2 * n + j] = qd_rows[0, j] - row[1 + j]
+    for i in range(m):
+        row[1 + 3 * n + 3 * m + i] = tau_req[i]
+    return 2 if err != 0 else 0
 
 
 class ControllerCoreBase:
@@ -49,7 +140,6 @@ class ControllerCoreBase:
         self.transport = new_transport_counts()                         # filled by the bus node
         self.rig_state: int | None = None
         self.rig_watchdog = False
-        self.rig_flags: dict = {}
         self.zero_periods = 0
         self._seq = {"CTRL_Status": 0, "CTRL_AmpEnable": 0}
         self.compute_s: list[float] = []
@@ -60,13 +150,18 @@ class ControllerCoreBase:
         fs = codec.frames
         self.assembler.bind(self.classifier)
         self._names = [c.name for c in fs.by_index]
-        self._slot = {fs[n].mi: i for i, n in enumerate(assembler.needed)}
+        self._ast = self.assembler.st
+        self._sup_slot = np.array([self.sup.slot(c.name) for c in fs.by_index], dtype=np.int64)
         self._counter_col = [c.signal_index.get("Counter", -1) for c in fs.by_index]
         rs = fs["RIG_Status"]
         self._rig_status_mi = rs.mi
+        self._rig_cols = (rs.signal_index["State"], rs.signal_index["WatchdogTripped"], rs.signal_index["AmpFault"])
         self._enabled_cols = [rs.signal_index[f"Enabled_{i + 1}"] for i in range(codec.layout.m)]
+        self._rig_vals: np.ndarray | None = None
         self._amps_on = True
         self._row = 0                     # results rows recorded (one per answered sensor set)
+        # one kernel per frame (rx_frame) unless some message is on the cantools path
+        self._fast = not self.classifier._fallback
 
     @property
     def rig_done(self) -> bool:
@@ -78,71 +173,115 @@ class ControllerCoreBase:
         before any status: offline runs have none)."""
         return self._amps_on
 
-    def handle(self, msg, now: float | None = None) -> list:
-        """Take one received frame; return the frames to send (commands) if a set completed."""
-        if now is None:
-            now = (self.k or 0) * self.T
-        clf = self.classifier
+    @property
+    def rig_flags(self) -> dict:
+        """The rig's last RIG_Status (raw values by signal name; {} before any)."""
+        if self._rig_vals is None:
+            return {}
+        c = self.codec.frames.by_index[self._rig_status_mi]
+        return {n: int(self._rig_vals[i]) for i, n in enumerate(c.signal_names)}
+
+    def _rx_slow(self, msg, now: float, k: int) -> tuple[int, int]:
+        """rx_frame's work with the classifier's own call (a message on the cantools path)."""
+        clf, sup, ast = self.classifier, self.sup, self._ast
         lost0 = clf.cnt[7]
         cls, mi = clf.classify_frame(msg.arbitration_id, msg.data)
-        self.sup.frame(self._names[mi] if mi >= 0 else None, FRAME_CLASSES[cls], int(clf.cnt[7] - lost0),
-                       now, self.k or 0)
+        lost = int(clf.cnt[7] - lost0)
+        bad = (cls != 0) + max(0, lost)
+        ast[A_BAD] = bad
+        total = sup_frame(int(self._sup_slot[mi]) if mi >= 0 else -1, cls == 0, bad, now, k, sup.stall.total,
+                          sup._si, sup._sf)
+        out = cls | ((total + 2) << R_TOTAL)
+        if mi >= 0 and ast[A_SLOT + mi] >= 0:
+            if cls == 1 or cls == 2:
+                ast[A_OK + cls] += 1
+            elif cls == 0:
+                counter = int(clf.values[mi, self._counter_col[mi]])
+                ast[A_COUNTER] = counter
+                if feed_ok_kernel(ast, int(ast[A_SLOT + mi]), counter):
+                    out |= R_COMPLETE
+        return out, mi
+
+    def handle(self, msg, now: float | None = None) -> list:
+        """Take one received frame; return the frames to send (commands) if a set completed."""
+        k0 = self.k or 0
+        if now is None:
+            now = k0 * self.T
+        clf, sup = self.classifier, self.sup
+        if self._fast:
+            mi = clf.index.get(msg.arbitration_id, -1)
+            r = rx_frame(mi, msg.data, clf.lay, clf.flt, clf.glob, clf.st, clf.cnt, self._ast, self._sup_slot,
+                         sup._si, sup._sf, now, k0, sup.stall.total)
+            if r & R_FIRST:
+                clf._first.append((mi, r & R_CLASS))
+        else:
+            r, mi = self._rx_slow(msg, now, k0)
+        cls = r & R_CLASS
+        total = (r >> R_TOTAL) - 2
+        if total > sup.s.e2e_max_errors or total == -2:
+            sup.frame_result(total, int(self._sup_slot[mi]) if mi >= 0 else -1, cls == 0, int(self._ast[A_BAD]),
+                             self._names[mi] if mi >= 0 else None, FRAME_CLASSES[cls], now, k0)
         if mi < 0:
             self.unknown_ids += 1
             return []
         if cls != 0:
-            if (cls == 1 or cls == 2) and mi in self._slot:
-                self.assembler.count(cls)                   # counted per message there
             return []
         if mi == self._rig_status_mi:
-            values = clf.decoded(cls, mi, msg.data).values
-            self.rig_state = int(values["State"])
-            self.rig_watchdog = bool(values["WatchdogTripped"])
-            self.rig_flags = values
-            self._amps_on = all(values[f"Enabled_{i + 1}"] for i in range(self.codec.layout.m))
-            self.sup.rig_status(values, now, self.k, self._amps_on)
+            self._rig_status(mi, now)
             return []
-        slot = self._slot.get(mi)
-        if slot is None:
+        if not r & R_COMPLETE:
             return []
-        counter = int(clf.values[mi, self._counter_col[mi]])
-        if not self.assembler.feed_ok(slot, counter):
-            return []
+        counter = int(self._ast[A_COUNTER])
         self._grow()
-        self._convert()
+        t0 = time.perf_counter()
         if self.k is None:
-            self.k = 0
+            k, dup = 0, False
         else:
             gap = (counter - self.last_counter) & 0xF
-            if gap == 0:
-                self.duplicate_sets += 1
-                return []
+            k, dup = self.k + gap, gap == 0
+        self._convert(k, not dup and not sup.faulted, now)
+        if dup:
+            self.duplicate_sets += 1
+            return []
+        if self.k is not None:
             self.lost_periods += gap - 1
-            self.k += gap
+        self.k = k
         self.last_counter = counter
-        t0 = time.perf_counter()
         frames = None
-        if not self.sup.faulted:
+        if not sup.faulted:
             try:
                 frames = self._period(counter, now)
             except Exception as exc:  # noqa: BLE001 - any failure of the law is a latched fault
-                self.sup.trip("law_exception", f"{type(exc).__name__}: {exc}", now, self.k)
+                sup.trip("law_exception", f"{type(exc).__name__}: {exc}", now, self.k)
                 frames = None
-        if self.sup.faulted or frames is None:
+        if sup.faulted or frames is None:
             frames = self._zero(counter)
             self.zero_periods += 1
         else:
-            self.sup.commanded()
-        self.sup.after_period(self.k, now)
+            sup.commanded()
+        sup.after_period(self.k, now)
         self.compute_s.append(time.perf_counter() - t0)
         return frames
+
+    def _rig_status(self, mi: int, now: float) -> None:
+        """RIG_Status (raw values in the classifier's row): rig state, watchdog, the enable
+        handshake and the amplifier faults (Supervisor.rig_status_flags)."""
+        v = self.classifier.values[mi]
+        c_state, c_wd, c_amp = self._rig_cols
+        self._rig_vals = v.copy()
+        self.rig_state = int(v[c_state])
+        self.rig_watchdog = bool(v[c_wd])
+        self._amps_on = all(v[c] for c in self._enabled_cols)
+        self.sup.rig_status_flags(int(v[c_amp]), int(v[c_wd]), now, self.k, self._amps_on)
 
     def _grow(self) -> None:
         """Make room for results row self._row (the rig kind's record arrays, doubled when full)."""
         raise NotImplementedError
 
-    def _convert(self) -> None:
-        """A complete sensor set (raw values in self.assembler.vals) -> row self._row."""
+    def _convert(self, k: int, measure: bool, now: float) -> None:
+        """A complete sensor set (raw values in self.assembler.vals) -> row self._row; the
+        set is period k's and, if `measure`, gets the supervisor's limits check (on a
+        duplicate set, or once faulted, the channels are converted and nothing else)."""
         raise NotImplementedError
 
     def _period(self, counter: int, now: float):
@@ -208,72 +347,110 @@ class TendonControllerCore(ControllerCoreBase):
     def __init__(self, law: Controller, codec: TendonRigCodec, period_s: float,
                  supervisor: Supervisor | None = None, step_limits: dict | None = None):
         super().__init__(law, codec, SensorAssembler(codec), period_s, supervisor, step_limits)
-        m = codec.layout.m
+        n, m = codec.layout.n, codec.layout.m
+        self.n, self.m = n, m
         self.clamp_counts = np.zeros(m, dtype=np.int64)
         self._cap = 0
-        self._width = {"t": 0, "q": codec.layout.n, "q_d": codec.layout.n, "e": codec.layout.n, "theta": m,
-                       "tension": m, "tau": m, "tau_requested": m, "saturated": m}
-        self.rec: dict[str, np.ndarray] = {}
+        # the results: one float row per answered set (REC_COLUMNS), saturation flags apart
+        self._cols = {}
+        c = 0
+        for key, w in (("t", 0), ("q", n), ("q_d", n), ("e", n), ("theta", m), ("tension", m), ("tau", m),
+                       ("tau_requested", m)):
+            self._cols[key] = c if w == 0 else slice(c, c + w)
+            c += max(w, 1)
+        self._width = c
+        self._rec = np.zeros((0, c))
+        self._sat = np.zeros((0, m), dtype=bool)
         self._tau_zero = np.zeros(m)
         self._currents = np.zeros(m)
         self._codes = np.zeros(m, dtype=np.int64)
+        self._qd_rows = np.zeros((1, n))
+        self._slack = self.sup.slack_timers(m)
+        self._mcode = 0
+        self._traj = None
+        self._traj_args: tuple = ()
+        self._pack = bool(codec.compiled)
         self._grow()
+
+    @property
+    def rec(self) -> dict[str, np.ndarray]:
+        """The results arrays by name (views of the rows recorded so far and the free ones)."""
+        out = {k: self._rec[:, c] for k, c in self._cols.items()}
+        out["saturated"] = self._sat
+        return out
 
     def _grow(self) -> None:
         if self._row < self._cap:
             return
         cap = max(1024, 2 * self._cap)
-        for k, w in self._width.items():
-            a = np.zeros((cap, w) if w else cap, dtype=bool if k == "saturated" else float)
-            if k in self.rec:
-                a[:self._cap] = self.rec[k][:self._cap]
-            self.rec[k] = a
-            setattr(self, "_r_" + k, a)
-        self._cap = cap
+        rec = np.zeros((cap, self._width))
+        rec[:self._cap] = self._rec[:self._cap]
+        sat = np.zeros((cap, self.m), dtype=bool)
+        sat[:self._cap] = self._sat[:self._cap]
+        self._rec, self._sat, self._cap = rec, sat, cap
 
-    def _convert(self) -> None:
-        r = self._row
-        self.assembler.values_into(self._r_q[r], self._r_theta[r], self._r_tension[r], self._r_saturated[r])
+    def _convert(self, k: int, measure: bool, now: float) -> None:
+        c, sup = self.codec, self.sup
+        self._slack = sup.slack_timers(self.m)
+        self._mcode = tendon_set(self.classifier.st, c.value_chan, self.assembler.unw, c.encoder.wire_bits, c.fpar,
+                                 self._rec, self._sat, self._row, self.n, self.m, measure, k, self._amps_on,
+                                 self._slack, sup._lp)
 
     def _period(self, counter: int, now: float):
-        r = self._row
-        q, tension = self._r_q[r], self._r_tension[r]
+        r, n, m = self._row, self.n, self.m
+        row = self._rec[r]
+        q, tension = row[1:1 + n], row[1 + 3 * n + m:1 + 3 * n + 2 * m]
         t = self.k * self.T
-        self.sup.measurement(self.k, now, tension=tension, position=q, amps_on=self._amps_on)
-        if self.sup.faulted:
-            return None
-        meas = TendonMeasurement(t=t, q=q, theta=self._r_theta[r], tension=tension, saturated=self._r_saturated[r])
+        if self._mcode:
+            self.sup.measurement_result(self._mcode, self.k, now, tension, q)
+            if self.sup.faulted:
+                return None
+        meas = TendonMeasurement(t=t, q=q, theta=row[1 + 3 * n:1 + 3 * n + m], tension=tension,
+                                 saturated=self._sat[r])
         if self.k == 0:
             self.law.reset(meas)
         cmd = self.law.step(t, meas)
         tau_req = np.asarray(cmd.tau, dtype=float)
-        if not self.sup.output(tau_req, now, self.k):
-            return None
-        return self._answer(counter, t, tau_req)
+        return self._answer(counter, t, tau_req, True, now)
 
     def _zero(self, counter: int) -> list:
-        return self._answer(counter, self.k * self.T, self._tau_zero)
+        return self._answer(counter, self.k * self.T, self._tau_zero, False, 0.0)
 
-    def _answer(self, counter: int, t: float, tau_req: np.ndarray) -> list:
-        r = self._row
-        m = self.codec.layout.m
+    def _answer(self, counter: int, t: float, tau_req: np.ndarray, check: bool, now: float):
+        """Codes, command frames and the results row of a period (None: the law's torques were
+        not finite, the supervisor tripped)."""
+        r, m, c = self._row, self.m, self.codec
         if tau_req.shape != (m,):
             raise ValueError(f"the law returned {tau_req.shape} torques for {m} motors")
+        traj = self.law.traj
+        if traj is not self._traj:
+            self._traj = traj
+            self._traj_args = traj.params() if isinstance(traj, Trajectory) else ()
+        ta = self._traj_args
+        if not ta:
+            ta = (self._tau_zero, self._tau_zero, self._tau_zero, self._codes, self._tau_zero, self._tau_zero,
+                  np.zeros((1, 1, 1)))
         # the torque the amplifier will really produce: the set-point code's current
-        command_codes_kernel(tau_req, self.codec.apar, self._currents, self._codes, self._r_tau[r],
-                             self.clamp_counts)
-        frames = self.codec.command_messages(counter, self._codes)
-        q_d = self._r_q_d[r]
-        q_d[:] = self.law.traj.eval(t, 0)[0]
-        np.subtract(q_d, self._r_q[r], out=self._r_e[r])
-        self._r_t[r] = t
-        self._r_tau_requested[r] = tau_req
+        res = tendon_answer(tau_req, check, t, self._rec, r, self.n, c.apar, self._currents, self._codes,
+                            self.clamp_counts, self._pack, c.command_chan, c.command_raw, c.command_mi, counter,
+                            c.command_out, c.frames.cdb.lay, c.frames.cdb.glob, bool(self._traj_args),
+                            self._qd_rows, *ta)
+        if res == 1:
+            self.sup.output_failed(tau_req, now, self.k)
+            return None
+        if not self._traj_args:
+            row = self._rec[r]
+            n = self.n
+            row[1 + n:1 + 2 * n] = traj.eval(t, 0)[0]
+            np.subtract(row[1 + n:1 + 2 * n], row[1:1 + n], out=row[1 + 2 * n:1 + 3 * n])
         self._row = r + 1
-        return frames
+        if res == 0 and self._pack:
+            return c._messages(c.command_codecs, c.command_out)
+        return c.command_messages(counter, self._codes)
 
     def results(self) -> dict[str, np.ndarray]:
         N = self._row
-        out = {k: self.rec[k][:N].copy() for k in self.REC if k != "saturated"}
+        out = {k: self._rec[:N, self._cols[k]].copy() for k in self.REC if k != "saturated"}
         out.update(self.stamps())
         return out
 
@@ -296,3 +473,36 @@ class TendonControllerCore(ControllerCoreBase):
         }
         out.update(self.link_summary())
         return out
+
+
+def _warm_up() -> None:
+    """Compile (or load) the core's kernels for the argument types the nodes pass: a frame's
+    data as bytearray (python-can) and bytes (replay, tests), the classifier's state array."""
+    from drivers.channels import Amplifier, Encoder, LoadCell
+    codec = TendonRigCodec(2, 4, Encoder(), [LoadCell() for _ in range(4)], Amplifier())
+    clf = FrameClassifier(codec.frames)
+    asm = SensorAssembler(codec)
+    asm.bind(clf)
+    sup = Supervisor(SupervisionSettings(), Limits(position_range=[(-1.0, 1.0)] * 2), 0.001,
+                     sensor_cycles(codec, 0.001), timeouts_active=True)
+    slots = np.array([sup.slot(c.name) for c in codec.frames.by_index], dtype=np.int64)
+    for j, f in enumerate(codec.sensor_messages(1, np.zeros(2), np.zeros(4), np.ones(4))):
+        mi = codec.frames.by_id[f.arbitration_id].mi
+        data = f.data if j % 2 == 0 else bytes(f.data)
+        rx_frame(mi, data, clf.lay, clf.flt, clf.glob, clf.st, clf.cnt, asm.st, slots, sup._si, sup._sf, 0.0, 0,
+                 0.0)
+    rx_frame(-1, bytearray(8), clf.lay, clf.flt, clf.glob, clf.st, clf.cnt, asm.st, slots, sup._si, sup._sf, 0.0, 0,
+             0.0)
+    rec, sat = np.zeros((2, 1 + 3 * 2 + 4 * 4)), np.zeros((2, 4), dtype=bool)
+    tendon_set(clf.st, codec.value_chan, asm.unw, codec.encoder.wire_bits, codec.fpar, rec, sat, 0, 2, 4, True, 0,
+               True, sup.slack_timers(4), sup._lp)
+    from models.trajectory import SineRamp
+    tr = Trajectory([SineRamp(0.5, 1.0, 1.0, 3), SineRamp(0.5, 1.5, 1.0, 3)])
+    for check, use in ((True, True), (False, False)):
+        tendon_answer(np.zeros(4), check, 0.0, rec, 0, 2, codec.apar, np.zeros(4), np.zeros(4, dtype=np.int64),
+                      np.zeros(4, dtype=np.int64), True, codec.command_chan, codec.command_raw, codec.command_mi, 1,
+                      codec.command_out, codec.frames.cdb.lay, codec.frames.cdb.glob, use, np.zeros((1, 2)),
+                      *tr.params())
+
+
+register_warmup("controller core", _warm_up)

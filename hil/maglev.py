@@ -71,8 +71,8 @@ class MaglevControllerCore(ControllerCoreBase):
             self.rec[k] = a
         self._cap = cap
 
-    def _convert(self) -> None:
-        self._got = self.assembler.values()
+    def _convert(self, k: int, measure: bool, now: float) -> None:
+        self._got = self.assembler.values()          # the limits check is in _period (gap range first)
 
     def _period(self, counter: int, now: float):
         z, i_c, gap_range, i_sat = self._got

@@ -15,10 +15,12 @@ INIT. Pure logic: time (monotonic seconds) and the period index are passed in.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from drivers.realtime import StallMeter
+from models.jit import kernel, register_warmup
 from models.validate import ConfigError, as_float, no_extra_keys
 
 STATES = ("INIT", "ARMED", "RUNNING", "FAULT", "SAFE_STOP")
@@ -88,11 +90,122 @@ class Limits:
         return out
 
 
+# ------------------------------------------------------------------------- the checks on arrays
+# int state `si` (one per Supervisor): the E2E error window as a ring of (period, count) runs
+SI_HEAD, SI_N, SI_TOTAL, SI_CAP, SI_WINDOW, SI_ANY_OK = range(6)
+SI_RING = 8                      # periods [SI_RING, +cap), counts [SI_RING + cap, +cap)
+# float state `sf`: last ok time (NaN: none yet), StallMeter mark at it, timeout [s]; S each
+# limits `lp`: tension max, slack threshold, slack duration, period, number of ranges, then lo/hi
+LP_TMAX, LP_TSLACK, LP_SLACK_S, LP_T, LP_NRANGE = range(5)
+LP_RANGE = 8
+NO_SLACK = -(1 << 62)            # slack-since timer not running
+M_HIGH, M_SLACK, M_RANGE = 1, 2, 3
+M_STEP = 1000                    # measurement code = kind * M_STEP + channel index
+
+
+@kernel
+def errors_add(si, bad, k):
+    """`bad` frames not ok (or lost) in period k into the error window (runs of equal periods
+    in arrival order; those of periods <= k - window dropped first). Returns the number of
+    frames in the window, or -2 when the ring is full (nothing changed: grow it, call again)."""
+    cap = si[SI_CAP]
+    head, n, total = si[SI_HEAD], si[SI_N], si[SI_TOTAL]
+    lim = k - si[SI_WINDOW]
+    while n > 0 and si[SI_RING + head] <= lim:
+        total -= si[SI_RING + cap + head]
+        head = (head + 1) % cap
+        n -= 1
+    if bad > 0:
+        last = (head + n - 1) % cap
+        if n > 0 and si[SI_RING + last] == k:
+            si[SI_RING + cap + last] += bad
+        elif n == cap:
+            return -2
+        else:
+            j = (head + n) % cap
+            si[SI_RING + j] = k
+            si[SI_RING + cap + j] = bad
+            n += 1
+        total += bad
+    si[SI_HEAD], si[SI_N], si[SI_TOTAL] = head, n, total
+    return total
+
+
+@kernel
+def sup_frame(slot, ok, bad, now, k, mark, si, sf):
+    """One received frame: its last-ok time (slot >= 0: a supervised sensor message) and the
+    error window (errors_add's result)."""
+    if ok and slot >= 0:
+        S = sf.shape[0] // 3
+        sf[slot] = now
+        sf[S + slot] = mark
+        si[SI_ANY_OK] = 1
+    return errors_add(si, bad, k)
+
+
+@kernel
+def sup_timeouts(now, stalled, trip, sf):
+    """(seconds to the next deadline, -1) or (inf, slot) of the first stale message (if trip)."""
+    S = sf.shape[0] // 3
+    nxt = np.inf
+    for s in range(S):
+        last = sf[s]
+        if np.isnan(last):
+            continue
+        age = (now - last) - (stalled - sf[S + s])
+        left = sf[2 * S + s] - age
+        if left < 0 and trip:
+            return np.inf, s
+        if left < nxt:
+            nxt = left
+    return nxt, -1
+
+
+@kernel
+def sup_measure(k, tension, position, amps_on, slack, lp):
+    """Limits of one sensor set: 0, or kind * M_STEP + channel of the first violation (kind
+    M_HIGH, M_SLACK, M_RANGE); slack-since timers in slack[i] (NO_SLACK: not running)."""
+    tmax, tsl, sls, T = lp[LP_TMAX], lp[LP_TSLACK], lp[LP_SLACK_S], lp[LP_T]
+    for i in range(tension.shape[0]):
+        f = tension[i]
+        if f > tmax:
+            return M_HIGH * M_STEP + i
+        if f < tsl and amps_on:
+            if slack[i] == NO_SLACK:
+                slack[i] = k
+            if (k - slack[i] + 1) * T >= sls:
+                return M_SLACK * M_STEP + i
+        else:
+            slack[i] = NO_SLACK
+    nr = min(position.shape[0], np.int64(lp[LP_NRANGE]))
+    for i in range(nr):
+        x = position[i]
+        if not (lp[LP_RANGE + 2 * i] <= x and x <= lp[LP_RANGE + 2 * i + 1]):
+            return M_RANGE * M_STEP + i
+    return 0
+
+
+@kernel
+def all_finite(v):
+    for i in range(v.shape[0]):
+        if not np.isfinite(v[i]):
+            return False
+    return True
+
+
+_EMPTY = np.zeros(0)
+
+
 class Supervisor:
+    """The state machine is Python (it changes a few times per run); the per-period checks
+    are the kernels above on this object's arrays (`_si`, `_sf`, `_lp`, `_slack`). The
+    controller cores call the kernels inside their own fused ones (hil/control_core.py) and
+    come back here only for what the kernels report (`frame_result`, `measurement_result`,
+    `output_failed`); `frame`, `measurement`, `output` are the same checks one call each."""
+
     def __init__(self, settings: SupervisionSettings, limits: Limits, period_s: float,
                  sensor_cycles_s: dict[str, float], timeouts_active: bool):
         self.s = settings
-        self.limits = limits
         self.T = float(period_s)
         self.timeouts = {name: settings.timeout_cycles * c for name, c in sensor_cycles_s.items()}
         self.timeouts_active = timeouts_active and settings.enabled
@@ -102,13 +215,75 @@ class Supervisor:
         self.fault_t: float | None = None          # monotonic time the fault latched
         self.fault_k: int | None = None
         self.safe_stop_t: float | None = None
-        self.last_ok: dict[str, float] = {}
-        self._ok_mark: dict[str, float] = {}
         self.stall = StallMeter()       # timeouts count only time this node ran (drivers/realtime.py)
-        self._errors: deque = deque()
-        self._slack_since: dict[int, int] = {}
         self.window_periods = max(1, int(round(settings.e2e_window_s / self.T)))
         self.safe_stop_periods = max(1, int(round(settings.safe_stop_s / self.T)))
+        self._names = list(self.timeouts)
+        self._slot = {name: i for i, name in enumerate(self._names)}
+        S = len(self._names)
+        self._sf = np.zeros(3 * S)
+        self._sf[2 * S:] = list(self.timeouts.values())
+        self._si = self._new_ring(self.window_periods + 2)
+        self._slack = np.full(8, NO_SLACK, dtype=np.int64)
+        self.limits = limits
+        self.reset_arrays()
+
+    # ---------------------------------------------------------------- arrays
+    @property
+    def limits(self) -> Limits:
+        return self._limits
+
+    @limits.setter
+    def limits(self, lim: Limits) -> None:
+        self._limits = lim
+        rng = list(lim.position_range)
+        lp = np.zeros(LP_RANGE + 2 * len(rng))
+        lp[LP_TMAX], lp[LP_TSLACK], lp[LP_SLACK_S], lp[LP_T] = (lim.tension_max_n, lim.tension_slack_n,
+                                                               lim.slack_s, self.T)
+        lp[LP_NRANGE] = len(rng)
+        for i, (lo, hi) in enumerate(rng):
+            lp[LP_RANGE + 2 * i], lp[LP_RANGE + 2 * i + 1] = lo, hi
+        self._lp = lp
+
+    def _new_ring(self, cap: int) -> np.ndarray:
+        si = np.zeros(SI_RING + 2 * cap, dtype=np.int64)
+        si[SI_CAP], si[SI_WINDOW] = cap, self.window_periods
+        return si
+
+    def _grow_ring(self) -> None:
+        old = self._si
+        cap, head, n = int(old[SI_CAP]), int(old[SI_HEAD]), int(old[SI_N])
+        si = self._new_ring(2 * cap)
+        idx = [(head + j) % cap for j in range(n)]
+        si[SI_RING:SI_RING + n] = old[SI_RING + np.array(idx, dtype=np.int64)] if n else []
+        si[SI_RING + 2 * cap:SI_RING + 2 * cap + n] = old[SI_RING + cap + np.array(idx, dtype=np.int64)] if n else []
+        si[SI_N], si[SI_TOTAL], si[SI_ANY_OK] = n, old[SI_TOTAL], old[SI_ANY_OK]
+        self._si = si
+
+    def slack_timers(self, m: int) -> np.ndarray:
+        """The slack-since timers, at least m of them (kept across growth)."""
+        if self._slack.shape[0] < m:
+            s = np.full(m, NO_SLACK, dtype=np.int64)
+            s[:self._slack.shape[0]] = self._slack
+            self._slack = s
+        return self._slack
+
+    def slot(self, name: str | None) -> int:
+        """Index of a supervised sensor message (-1: not supervised)."""
+        return self._slot.get(name, -1)
+
+    def reset_arrays(self) -> None:
+        si = self._si
+        si[SI_HEAD] = si[SI_N] = si[SI_TOTAL] = si[SI_ANY_OK] = 0
+        S = len(self._names)
+        self._sf[:S] = np.nan
+        self._sf[S:2 * S] = 0.0
+        self._slack[:] = NO_SLACK
+
+    @property
+    def last_ok(self) -> dict[str, float]:
+        """Monotonic time of each supervised message's last ok frame (those seen so far)."""
+        return {n: float(self._sf[i]) for i, n in enumerate(self._names) if not math.isnan(self._sf[i])}
 
     @property
     def faulted(self) -> bool:
@@ -131,28 +306,33 @@ class Supervisor:
 
     def frame(self, name: str | None, cls: str, lost: int, now: float, k: int) -> None:
         """Every received frame of the rig, classified (drivers/frames.py FrameClassifier)."""
-        if cls == "ok" and name in self.timeouts:
-            self.last_ok[name] = now
-            self._ok_mark[name] = self.stall.mark()
-        bad = (cls != "ok") + max(0, lost)
-        for _ in range(bad):
-            self._errors.append(k)
-        while self._errors and self._errors[0] <= k - self.window_periods:
-            self._errors.popleft()
-        if len(self._errors) > self.s.e2e_max_errors:
-            self.trip("e2e_errors", f"{len(self._errors)} frames not ok or lost within {self.s.e2e_window_s:g} s "
+        ok = cls == "ok"
+        bad = (not ok) + max(0, lost)
+        self.frame_result(sup_frame(self._slot.get(name, -1), ok, bad, now, k, self.stall.total, self._si,
+                                    self._sf), self._slot.get(name, -1), ok, bad, name, cls, now, k)
+
+    def frame_result(self, total: int, slot: int, ok: bool, bad: int, name, cls: str, now: float, k: int) -> None:
+        """What sup_frame returned (the frames in the E2E window, or -2: ring full)."""
+        while total == -2:
+            self._grow_ring()
+            total = sup_frame(slot, ok, bad, now, k, self.stall.total, self._si, self._sf)
+        if total > self.s.e2e_max_errors:
+            self.trip("e2e_errors", f"{total} frames not ok or lost within {self.s.e2e_window_s:g} s "
                       f"(last: {cls} {name})", now, k)
 
     def rig_status(self, values: dict, now: float, k: int | None, all_enabled: bool) -> None:
         """RIG_Status: the handshake (all of this rig's amplifiers enabled -> ARMED) and the
         amplifier faults it reports."""
+        self.rig_status_flags(values.get("AmpFault"), values.get("WatchdogTripped"), now, k, all_enabled)
+
+    def rig_status_flags(self, amp_fault, watchdog, now: float, k: int | None, all_enabled: bool) -> None:
         if self.state not in ("RUNNING", "ARMED"):
             if self.state == "INIT" and all_enabled:
                 self.armed()
             return
-        if values.get("AmpFault"):
+        if amp_fault:
             self.trip("rig_amp_fault", "the rig reports an amplifier fault (RIG_Status.AmpFault)", now, k)
-        elif values.get("WatchdogTripped"):
+        elif watchdog:
             self.trip("rig_watchdog", "the rig's command watchdog tripped (RIG_Status.WatchdogTripped)", now, k)
 
     def check_timeouts(self, now: float, k: int | None, trip: bool = True) -> float:
@@ -161,54 +341,57 @@ class Supervisor:
         itself descheduled must first read the frames waiting in its socket; and the silence
         is counted without this node's own stalls (StallMeter.age: a pause of the whole
         machine silences the rig too, and is not a dead rig)."""
-        if not self.timeouts_active or not self.last_ok or self.faulted:
+        if not self.timeouts_active or not self._si[SI_ANY_OK] or self.faulted:
             return math.inf
-        nxt = math.inf
-        for name, tmo in self.timeouts.items():
-            last = self.last_ok.get(name)
-            if last is None:
-                continue
-            age = self.stall.age(now, last, self._ok_mark.get(name, 0.0))
-            left = tmo - age
-            if left < 0 and trip:
-                own = (now - last) - age
-                self.trip("sensor_timeout", f"no valid {name} for {age * 1e3:.1f} ms "
-                          + (f"(+ {own * 1e3:.1f} ms this node was stalled) " if own >= 5e-5 else "")
-                          + f"(timeout {tmo * 1e3:.1f} ms = {self.s.timeout_cycles:g} cycles)", now, k)
-                return math.inf
-            nxt = min(nxt, left)
-        return nxt
+        nxt, s = sup_timeouts(float(now), float(self.stall.total), bool(trip), self._sf)
+        if s < 0:
+            return nxt
+        S = len(self._names)
+        name, last, tmo = self._names[s], float(self._sf[s]), float(self._sf[2 * S + s])
+        age = self.stall.age(now, last, float(self._sf[S + s]))
+        own = (now - last) - age
+        self.trip("sensor_timeout", f"no valid {name} for {age * 1e3:.1f} ms "
+                  + (f"(+ {own * 1e3:.1f} ms this node was stalled) " if own >= 5e-5 else "")
+                  + f"(timeout {tmo * 1e3:.1f} ms = {self.s.timeout_cycles:g} cycles)", now, k)
+        return math.inf
 
     def measurement(self, k: int, now: float, tension=None, position=None, position_name="link",
                     amps_on: bool = True) -> None:
         """Limits of one sensor set. Slack counts only while the rig reports its amplifiers
         on (`amps_on`): with them off (a dry run, a disable) nobody pulls and slack is expected."""
+        ten = _EMPTY if tension is None else np.asarray(tension, dtype=float)
+        pos = _EMPTY if position is None else np.asarray(position, dtype=float)
+        code = sup_measure(k, ten, pos, bool(amps_on), self.slack_timers(ten.shape[0]), self._lp)
+        if code:
+            self.measurement_result(code, k, now, ten, pos, position_name)
+
+    def measurement_result(self, code: int, k: int, now: float, tension, position, position_name="link") -> None:
+        """The fault sup_measure reported (code != 0)."""
         lim = self.limits
-        if tension is not None:
-            for i, f in enumerate(tension):
-                if f > lim.tension_max_n:
-                    self.trip("tension_high", f"tendon {i + 1}: {f:.2f} N > {lim.tension_max_n:g} N", now, k)
-                    return
-                if f < lim.tension_slack_n and amps_on:
-                    since = self._slack_since.setdefault(i, k)
-                    if (k - since + 1) * self.T >= lim.slack_s:
-                        self.trip("tension_slack", f"tendon {i + 1}: {f:.3f} N < {lim.tension_slack_n:g} N "
-                                  f"for {lim.slack_s * 1e3:g} ms", now, k)
-                        return
-                else:
-                    self._slack_since.pop(i, None)
-        if position is not None and lim.position_range:
-            for i, (x, (lo, hi)) in enumerate(zip(position, lim.position_range)):
-                if not lo <= x <= hi:
-                    self.trip("position_range", f"{position_name} {i + 1}: {x:.5g} outside [{lo:g}, {hi:g}]", now, k)
-                    return
+        kind, i = divmod(int(code), M_STEP)
+        if kind == M_HIGH:
+            self.trip("tension_high", f"tendon {i + 1}: {tension[i]:.2f} N > {lim.tension_max_n:g} N", now, k)
+        elif kind == M_SLACK:
+            self.trip("tension_slack", f"tendon {i + 1}: {tension[i]:.3f} N < {lim.tension_slack_n:g} N "
+                      f"for {lim.slack_s * 1e3:g} ms", now, k)
+        else:
+            lo, hi = lim.position_range[i]
+            self.trip("position_range", f"{position_name} {i + 1}: {position[i]:.5g} outside [{lo:g}, {hi:g}]",
+                      now, k)
 
     def output(self, values, now: float, k: int) -> bool:
         """False (and a fault) if the law's output has NaN/inf."""
-        if all(math.isfinite(float(v)) for v in values):
+        if isinstance(values, np.ndarray) and values.ndim == 1 and values.dtype == np.float64:
+            ok = all_finite(values)
+        else:
+            ok = all(math.isfinite(float(v)) for v in values)
+        if ok:
             return True
-        self.trip("law_nonfinite", f"the law returned {list(values)}", now, k)
+        self.output_failed(values, now, k)
         return False
+
+    def output_failed(self, values, now: float, k: int) -> None:
+        self.trip("law_nonfinite", f"the law returned {list(values)}", now, k)
 
     def after_period(self, k: int, now: float) -> None:
         if self.state == "FAULT" and k - (self.fault_k or 0) >= self.safe_stop_periods:
@@ -225,10 +408,7 @@ class Supervisor:
             raise RuntimeError(f"reset: nothing latched (state {self.state})")
         self.state, self.fault, self.reason = "INIT", "none", ""
         self.fault_t = self.fault_k = self.safe_stop_t = None
-        self._errors.clear()
-        self._slack_since.clear()
-        self.last_ok.clear()
-        self._ok_mark.clear()
+        self.reset_arrays()
 
     def summary(self) -> dict:
         return {"state": self.state, "fault": self.fault, "fault_code": FAULT_CODES[self.fault],
@@ -236,3 +416,15 @@ class Supervisor:
                 "safe_stop_t_monotonic": self.safe_stop_t,
                 "timeouts_ms": {k: v * 1e3 for k, v in self.timeouts.items()},
                 "timeouts_active": self.timeouts_active, "own_stalls": self.stall.summary()}
+
+
+def _warm_up() -> None:
+    s = Supervisor(SupervisionSettings(), Limits(position_range=[(-1.0, 1.0)]), 0.001, {"A": 0.001}, True)
+    s.frame("A", "ok", 0, 0.0, 0)
+    s.frame("A", "crc", 1, 0.0, 1)
+    s.check_timeouts(0.001, 1)
+    s.measurement(1, 0.001, tension=np.ones(4), position=np.zeros(2))
+    s.output(np.zeros(4), 0.001, 1)
+
+
+register_warmup("supervisor", _warm_up)
