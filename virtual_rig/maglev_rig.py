@@ -15,7 +15,10 @@ import numpy as np
 from drivers.maglev import CurrentSensor, GapSensor, MaglevCodec, VoltageAmplifier
 from models.maglev import backemf_factor, inductance
 from virtual_rig.maglev_plant import MaglevPlant, MaglevRigParams
-from virtual_rig.rig_core import RigCoreBase
+from virtual_rig.rig_core import RecordRows, RigCoreBase
+
+NOISE_BLOCK = 1024        # periods of sensor noise drawn at once (gap, current per period)
+REC = ("t", "z", "z_dot", "i_c", "v", "force", "L", "B", "disturbance", "amp_on")
 
 
 class MaglevRigCore(RigCoreBase):
@@ -32,16 +35,27 @@ class MaglevRigCore(RigCoreBase):
         self.rng = np.random.default_rng(params.seed)
         self.gap_out_of_range = 0
         self.current_saturated = 0
-        self.rec: dict[str, list] = {k: [] for k in ("t", "z", "z_dot", "i_c", "v", "force", "L", "B",
-                                                     "disturbance", "amp_on")}
+        self._noise: list = []
+        self._noise_row = 0
+        self._rec = RecordRows(len(REC))
+
+    def _noise_pair(self) -> tuple[float, float]:
+        """This period's (gap, current) standard normal draws: rows of a block drawn from the
+        rig's generator (the same stream as two scalar draws per period)."""
+        if self._noise_row >= len(self._noise):
+            self._noise = self.rng.standard_normal((NOISE_BLOCK, 2)).tolist()
+            self._noise_row = 0
+        pair = self._noise[self._noise_row]
+        self._noise_row += 1
+        return pair[0], pair[1]
 
     def sensor_frames(self):
         p = self.p
         z = self.plant.x[0]
-        phi = z - p.l_pm_m + p.gap_noise_m * self.rng.standard_normal()
+        n_gap, n_cur = self._noise_pair()
+        phi = z - p.l_pm_m + p.gap_noise_m * n_gap
         gcode, grange = self.gap_sensor.code(phi)
-        icode, isat = self.current_sensor.code(self.plant.coil_current()
-                                               + p.current_noise_a * self.rng.standard_normal())
+        icode, isat = self.current_sensor.code(self.plant.coil_current() + p.current_noise_a * n_cur)
         self.gap_out_of_range += grange != 0
         self.current_saturated += isat
         frames = self.codec.encode_sensors(self.k & 0xF, gcode, grange, icode, isat)
@@ -60,7 +74,7 @@ class MaglevRigCore(RigCoreBase):
         v, clamped = self.amp.voltage(int(self.applied[0]))
         self.clamped[0] = clamped
         self.clamp_counts[0] += clamped
-        return v if self.output_on[0] else 0.0
+        return v if (self.enabled[0] and not (self.watchdog_tripped or self.amp_fault)) else 0.0
 
     def integrate(self) -> None:
         v = self.coil_voltage()
@@ -68,11 +82,12 @@ class MaglevRigCore(RigCoreBase):
         z, zdot, _ = pl.x
         i = pl.current()
         t = self.k * self.T
-        r = self.rec
-        for key, val in (("t", t), ("z", z), ("z_dot", zdot), ("i_c", i - self.p.i_pm_a), ("v", v),
-                         ("force", pl.force()), ("L", inductance(z, c)), ("B", backemf_factor(z, i, c)),
-                         ("disturbance", self.p.disturbance(t)), ("amp_on", bool(self.output_on[0]))):
-            r[key].append(val)
+        rec = self._rec
+        if rec.n == rec.a.shape[0]:
+            rec.grow()
+        rec.a[rec.n] = (t, z, zdot, i - self.p.i_pm_a, v, pl.force(), inductance(z, c), backemf_factor(z, i, c),
+                        self.p.disturbance(t), bool(self.enabled[0]) and not (self.watchdog_tripped or self.amp_fault))
+        rec.n += 1
         pl.step(v, self.T)
 
     def summary(self) -> dict:
@@ -84,4 +99,5 @@ class MaglevRigCore(RigCoreBase):
         return out
 
     def truth(self) -> dict[str, np.ndarray]:
-        return {k: np.array(v, dtype=bool if k == "amp_on" else float) for k, v in self.rec.items()}
+        r = self._rec.rows
+        return {k: (r[:, j] != 0.0) if k == "amp_on" else r[:, j].copy() for j, k in enumerate(REC)}

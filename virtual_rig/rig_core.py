@@ -15,9 +15,40 @@ import numpy as np
 from drivers.canio import new_transport_counts, transport_summary
 from drivers.realtime import StallMeter
 from drivers.frames import FRAME_CLASSES, FrameClassifier
+from models.jit import kernel, register_warmup
 from virtual_rig.injection import RigInjector
 
 RIG_STATES = {"INIT": 0, "WAITING": 1, "RUNNING": 2, "DONE": 3, "FAULT": 4}
+
+
+@kernel
+def gather_codes(vals, rows, cols, out):
+    """out[i] = vals[rows[i], cols[i]]: the set-point codes of a complete command set from a
+    classifier's rows of raw values (what codec.command_codes_into does, one call)."""
+    for i in range(out.shape[0]):
+        out[i] = vals[rows[i], cols[i]]
+
+
+class RecordRows:
+    """The rig's truth record: one float64 row per integrated period, preallocated and grown
+    by doubling (no per-period list appends). `rows` is the filled part (a view)."""
+
+    def __init__(self, width: int, capacity: int = 4096):
+        self.a = np.zeros((max(1, int(capacity)), int(width)))
+        self.n = 0
+
+    def reserve(self, rows: int) -> None:
+        if rows > self.a.shape[0]:
+            a = np.zeros((int(rows), self.a.shape[1]))
+            a[:self.n] = self.a[:self.n]
+            self.a = a
+
+    def grow(self) -> None:
+        self.reserve(2 * self.a.shape[0])
+
+    @property
+    def rows(self) -> np.ndarray:
+        return self.a[:self.n]
 
 
 class RigCoreBase:
@@ -74,7 +105,19 @@ class RigCoreBase:
         self._cmd_full = (1 << len(self._cmd_slot)) - 1
         self._cmd_mask = 0
         self._cmd_counter_col = {fs[name].mi: fs[name].signal_index["Counter"] for name in codec.layout.command_messages}
-        self._cmd_codes = np.zeros(m, dtype=int)
+        # where codec.command_codes_into reads each axis's code: asked once, on raw values that
+        # are their own flat index
+        probe = np.arange(self.classifier.last_values.size, dtype=np.int64).reshape(self.classifier.last_values.shape)
+        flat = np.zeros(m, dtype=np.int64)
+        codec.command_codes_into(probe, flat)
+        self._cmd_rows, self._cmd_cols = (np.ascontiguousarray(a, dtype=np.int64)
+                                          for a in np.divmod(flat, probe.shape[1]))
+
+    def reserve(self, n_periods: int) -> None:
+        """Preallocate the truth record for n_periods (the loops know their length)."""
+        rec = getattr(self, "_rec", None)
+        if rec is not None:
+            rec.reserve(int(n_periods))
 
     # ------------------------------------------------------------------ frames out
     def status_values(self, state: str) -> dict:
@@ -131,8 +174,7 @@ class RigCoreBase:
         if counter != (self.k & 0xF):
             self.counts["stale_command"] += 1
             return False
-        self.codec.command_codes_into(self.classifier.last_values, self._cmd_codes)
-        self.latest = self._cmd_codes.copy()
+        gather_codes(self.classifier.last_values, self._cmd_rows, self._cmd_cols, self.latest)
         self.got_command = True
         return True
 
@@ -152,7 +194,7 @@ class RigCoreBase:
         the command accounting of period k, then the integration)."""
         self._account()
         if self.delay == 0:
-            self.applied = self.latest.copy()
+            self.applied[:] = self.latest
         self.integrate()
         self._close()
 
@@ -212,7 +254,7 @@ class RigCoreBase:
 
     def _close(self) -> None:
         if self.delay == 1:
-            self.applied = self.latest.copy()
+            self.applied[:] = self.latest
         self.got_command = False
         self.k += 1
 
@@ -232,3 +274,11 @@ class RigCoreBase:
                 "amp_clamp_counts": self.clamp_counts.tolist(),
                 "own_stalls": self.stall.summary(),
                 "transport": transport_summary(self.transport)}
+
+
+def _warm_up() -> None:
+    gather_codes(np.zeros((2, 3), dtype=np.int64), np.zeros(2, dtype=np.int64), np.ones(2, dtype=np.int64),
+                 np.zeros(2, dtype=np.int64))
+
+
+register_warmup("rig core", _warm_up)

@@ -9,6 +9,15 @@ Timing convention (both pacing modes): the frames of period k carry the state at
 t_k = k T. With `command_delay_periods: 1` (default, what a real-time rig gives)
 the command answering period k is applied over [t_{k+1}, t_{k+2}]; with 0 (lock-step
 or offline only) over [t_k, t_{k+1}].
+
+Numeric core (DESIGN.md, issue 16): the period's work is two kernels on arrays the core
+owns: `tendon_sensor_k` (the tensions at t_k plus the load-cell noise, drawn from the rig's
+generator in blocks of periods: the same stream as one draw per period) before the codec's
+sensor kernels, and `tendon_period_k` (amplifier: code -> current -> torque with the clamp
+flags and counts and the enables; the truth row of t_k into the preallocated record; the
+plant's RK4 period) for the integration. The equations stay where they are: the tension and
+the RK4 period are the plant's kernels (virtual_rig/tendon_plant.py), the amplifier's the one
+below (drivers/channels.py Amplifier.current is its interpreted twin on single codes).
 """
 from __future__ import annotations
 
@@ -16,8 +25,56 @@ import numpy as np
 
 from drivers.channels import Amplifier, Encoder, LoadCell
 from drivers.tendon_rig import TendonRigCodec
-from virtual_rig.rig_core import RIG_STATES, RigCoreBase  # noqa: F401 - RIG_STATES re-exported
-from virtual_rig.tendon_plant import TendonPlant, TendonRigParams
+from models.jit import kernel, register_warmup
+from virtual_rig.rig_core import RIG_STATES, RecordRows, RigCoreBase  # noqa: F401 - RIG_STATES re-exported
+from virtual_rig.tendon_plant import (PLANAR_TWO_LINK, TendonPlant, TendonRigParams, tendon_rk4_k,
+                                      tendon_tension_k)
+
+NOISE_BLOCK = 1024        # periods of load-cell noise drawn at once
+
+
+@kernel
+def amplifier_torque_k(codes, enabled, on, apar, tau, clamped, clamp_counts):
+    """Torque-mode amplifiers: current = code * lsb, clamped at +-i_max (flag and count per
+    axis), torque = kt * current where the axis drives its set-point (enabled[i] and `on`:
+    watchdog not tripped, no amplifier fault), else 0; apar = [kt, i_max, lsb]."""
+    kt, imax, lsb = apar[0], apar[1], apar[2]
+    for i in range(codes.shape[0]):
+        cur = codes[i] * lsb
+        c = abs(cur) > imax
+        if c:
+            cur = imax if cur > 0 else -imax
+            clamp_counts[i] += 1
+        clamped[i] = c
+        tau[i] = kt * cur if (on and enabled[i]) else 0.0
+
+
+@kernel
+def tendon_sensor_k(x, n, m, par, noise_std, z, noisy, ld):
+    """The load cells' tensions at x plus noise: noisy = f(x) + noise_std * z."""
+    tendon_tension_k(x, n, m, par, noisy, ld)
+    for i in range(m):
+        noisy[i] = noisy[i] + noise_std[i] * z[i]
+
+
+@kernel
+def tendon_period_k(x, codes, enabled, on, apar, model, par, period_s, substeps, work,
+                    tau, clamped, clamp_counts, rec, row, t):
+    """One rig period: the amplifiers' torques for `codes`, the truth row of t_k
+    rec[row] = [t, x, tension(x), tau, output on], then the plant's RK4 period (x in place)."""
+    m = codes.shape[0]
+    size = x.shape[0]
+    n = (size - 2 * m) // 2
+    amplifier_torque_k(codes, enabled, on, apar, tau, clamped, clamp_counts)
+    r = rec[row]
+    r[0] = t
+    for j in range(size):
+        r[1 + j] = x[j]
+    tendon_tension_k(x, n, m, par, r[1 + size:1 + size + m], work[6, :m])
+    for i in range(m):
+        r[1 + size + m + i] = tau[i]
+        r[1 + size + 2 * m + i] = 1.0 if (on and enabled[i]) else 0.0
+    tendon_rk4_k(x, tau, model, par, period_s, substeps, work)
 
 
 class TendonRigCore(RigCoreBase):
@@ -25,66 +82,106 @@ class TendonRigCore(RigCoreBase):
                  watchdog_s: float = 0.05, lockstep: bool = True, channel: str | None = None):
         self.p = params
         self.plant = TendonPlant(params)
-        m = params.m
+        n, m = params.n, params.m
         self.encoder = Encoder(cpr=params.encoder_cpr)
         self.cells = [LoadCell(g, z) for g, z in zip(params.cell_gain, params.cell_zero)]
         self.amp = Amplifier(kt_nm_per_a=params.kt, i_max_a=params.i_max)
         codec = TendonRigCodec(params.n, m, self.encoder, self.cells, self.amp, channel=channel)
         super().__init__(codec, m, period_s, delay_periods, watchdog_s, lockstep)
         self.rng = np.random.default_rng(params.seed)
-        self.rec_t: list[float] = []
-        self.rec_x: list[np.ndarray] = []
-        self.rec_tension: list[np.ndarray] = []
-        self.rec_tau: list[np.ndarray] = []
-        self.rec_enabled: list[np.ndarray] = []
+        # the period's arrays, allocated once
+        self._apar = np.array([self.amp.kt_nm_per_a, self.amp.i_max_a, self.amp.lsb_a], dtype=np.float64)
+        self._noise_std = np.ascontiguousarray(params.cell_noise, dtype=np.float64)
+        self._noise = np.zeros((0, m))
+        self._noise_row = 0
+        self._noisy = np.zeros(m)
+        self._ld = np.zeros(m)
+        self._tau = np.zeros(m)
+        self.size = 2 * (n + m)
+        self._rec = RecordRows(1 + self.size + 3 * m)
+
+    def _views(self):
+        x = self.plant.x
+        n, m = self.p.n, self.p.m
+        return x, x[:n], x[2 * n:2 * n + m]
 
     # ------------------------------------------------------------------ frames out
+    def _cell_readings(self) -> np.ndarray:
+        """Tensions at t_k plus this period's load-cell noise (one row of the generator's block)."""
+        if self._noise_row >= self._noise.shape[0]:
+            self._noise = self.rng.standard_normal((NOISE_BLOCK, self.p.m))
+            self._noise_row = 0
+        z = self._noise[self._noise_row]
+        self._noise_row += 1
+        pl = self.plant
+        tendon_sensor_k(pl.x, pl.n, pl.m, pl.par, self._noise_std, z, self._noisy, self._ld)
+        return self._noisy
+
     def sensor_frames(self):
-        p = self.p
-        x = self.plant.x
-        q, _, th, _ = self.plant.split(x)
-        f = self.plant.tension(x)
-        noisy = f + p.cell_noise * self.rng.standard_normal(p.m)
+        noisy = self._cell_readings()
+        x, q, th = self._views()
         inj = self.injector
         if not inj:
             return self.codec.sensor_messages(self.k & 0xF, q, th, noisy)
-        if inj:
-            self.inject_period()
-            q, noisy = inj.tendon_values(self.k * self.T, q, noisy)
+        self.inject_period()
+        q, noisy = inj.tendon_values(self.k * self.T, q, noisy)
         links = [self.encoder.counts(v) for v in q]
         motors = [self.encoder.counts(v) for v in th]
         codes = [c.code(v) for c, v in zip(self.cells, noisy)]
         frames = self.codec.encode_sensors(self.k & 0xF, links, motors, codes)
-        if inj:
-            frames = inj.frames(self.k * self.T, frames, self.k & 0xF,
-                                lambda c: self.codec.encode_sensors(c, links, motors, codes))
-        return frames
+        return inj.frames(self.k * self.T, frames, self.k & 0xF,
+                          lambda c: self.codec.encode_sensors(c, links, motors, codes))
 
     def amplifier_torque(self, codes) -> np.ndarray:
+        """Torques of the amplifiers for set-point codes (clamp flags and counts updated)."""
         tau = np.zeros(self.p.m)
-        for i, c in enumerate(codes):
-            cur, clamped = self.amp.current(int(c))
-            self.clamped[i] = clamped
-            if clamped:
-                self.clamp_counts[i] += 1
-            if self.output_on[i]:
-                tau[i] = self.amp.kt_nm_per_a * cur
+        amplifier_torque_k(np.ascontiguousarray(codes, dtype=np.int64), self.enabled, self._on(), self._apar,
+                           tau, self.clamped, self.clamp_counts)
         return tau
+
+    def _on(self) -> bool:
+        return not (self.watchdog_tripped or self.amp_fault)
 
     def integrate(self) -> None:
         """Integrate [t_k, t_k+1] with the applied (held) command; k is not advanced."""
-        tau = self.amplifier_torque(self.applied)
-        self.rec_t.append(self.k * self.T)
-        self.rec_x.append(self.plant.x.copy())
-        self.rec_tension.append(self.plant.tension(self.plant.x))
-        self.rec_tau.append(tau)
-        self.rec_enabled.append(self.output_on)
-        self.plant.step(tau, self.T)
+        rec = self._rec
+        if rec.n == rec.a.shape[0]:
+            rec.grow()
+        pl = self.plant
+        tendon_period_k(pl.x, self.applied, self.enabled, not (self.watchdog_tripped or self.amp_fault),
+                        self._apar, pl.model_code, pl.par, self.T, pl.substeps, pl._work, self._tau,
+                        self.clamped, self.clamp_counts, rec.a, rec.n, self.k * self.T)
+        rec.n += 1
 
     def truth(self) -> dict[str, np.ndarray]:
-        x = np.array(self.rec_x) if self.rec_x else np.zeros((0, 2 * (self.p.n + self.p.m)))
         n, m = self.p.n, self.p.m
-        return {"t": np.array(self.rec_t), "q": x[:, :n], "qd": x[:, n:2 * n],
+        r = self._rec.rows
+        if not len(r):
+            x = np.zeros((0, 2 * (n + m)))
+            return {"t": np.array([]), "q": x[:, :n], "qd": x[:, n:2 * n], "theta": x[:, 2 * n:2 * n + m],
+                    "theta_d": x[:, 2 * n + m:], "tension": np.array([]), "tau_applied": np.array([]),
+                    "amp_enabled": np.zeros((0, m), dtype=bool)}
+        s = self.size
+        x = r[:, 1:1 + s].copy()
+        return {"t": r[:, 0].copy(), "q": x[:, :n], "qd": x[:, n:2 * n],
                 "theta": x[:, 2 * n:2 * n + m], "theta_d": x[:, 2 * n + m:],
-                "tension": np.array(self.rec_tension), "tau_applied": np.array(self.rec_tau),
-                "amp_enabled": np.array(self.rec_enabled, dtype=bool).reshape(-1, m)}
+                "tension": r[:, 1 + s:1 + s + m].copy(), "tau_applied": r[:, 1 + s + m:1 + s + 2 * m].copy(),
+                "amp_enabled": r[:, 1 + s + 2 * m:] != 0.0}
+
+
+def _warm_up() -> None:
+    """The rig's kernels on the 2-link/4-motor sizes (one specialisation: float64, int64 codes,
+    bool enables)."""
+    n, m = 2, 4
+    size = 2 * (n + m)
+    x, par = np.zeros(size), np.ones(7 + m * n + 8 * m)
+    codes, en = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=bool)
+    apar = np.array([0.03, 11.0, 0.005])
+    tau, cl, cc = np.zeros(m), np.zeros(m, dtype=bool), np.zeros(m, dtype=np.int64)
+    tendon_sensor_k(x, n, m, par, np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m))
+    amplifier_torque_k(codes, en, True, apar, tau, cl, cc)
+    tendon_period_k(x, codes, en, True, apar, PLANAR_TWO_LINK, par, 0.001, 4, np.zeros((7, size)),
+                    tau, cl, cc, np.zeros((1, 1 + size + 3 * m)), 0, 0.0)
+
+
+register_warmup("tendon rig", _warm_up)
