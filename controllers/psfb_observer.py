@@ -300,11 +300,11 @@ def obs_x2d_l_jacobian_ws(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, fu
 def obs_eval(t, tp, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, u, outs, xdot):
     """Everything PSFBObserver computes at time t (module docstring) from the trajectory
     rows d = [q_d .. q_d^(4)] (sine_ramp_rows, tp: Trajectory.params()), x_c = [w, I_1, I_2, x2_hat] and the measured (q, f_t): the
-    signals into outs = (e, ef, phr, yd, ydd, l, x2d, eta_f, g, omega0, kf, f_d, x2d_known,
-    omega6, omega7, eta_b, obs0, omega5, kb, tau) and x_c' into xdot, with the applied torque
+    signals into the flat buffer outs (obs_out_views: e, ef, phr, yd, ydd, l, x2d, eta_f, g,
+    omega0, kf, f_d, x2d_known, omega6, omega7, eta_b, obs0, omega5, kb, tau) and x_c' into xdot, with the applied torque
     u in (3.83) (u of size 0: u = tau). X_0, X_eta, X_l by complex steps of obs_first_step."""
     (e, ef, phr, yd, ydd, l, x2d, eta_f, g, omega0, kf, f_d, x0, omega6, omega7, eta_b, obs0,
-     omega5, kb, tau) = outs
+     omega5, kb, tau) = obs_out_views(outs, q.shape[0], ra.shape[0], yd0e0.shape[0])
     kn2, kb0, kn4, jv, bv = lp[2], lp[3], lp[4], lp[5], lp[6]
     n, m, p = q.shape[0], ra.shape[0], phr.shape[0]
     o_x2 = n + 2 * p
@@ -371,7 +371,7 @@ def obs_step(t, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, outs, xdot, 
     n = q.shape[0]
     obs_eval(t, tp, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, np.empty(0), outs, xdot)
     ad_w, bd_w = zoh
-    e = outs[0]
+    e = outs[:n]                        # the first view of obs_out_views
     new_w = np.empty(n)
     for i in range(n):
         a = 0.0
@@ -385,13 +385,46 @@ def obs_step(t, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, outs, xdot, 
     xc[:n] = new_w
 
 
+@kernel
+def obs_out_views(buf, n, m, p):
+    """The signals of obs_eval as views of one flat buffer (one argument to unbox, not 20), in
+    the order of _OUT_NAMES: (e, ef, phr, Y_d, Y_d', l, x2d, eta_f, G, Omega_0, K_f, f_d,
+    x2d_known, Omega_6 (m, n), Omega_7 (m, m), eta_b, obs0, Omega_5, K_b, tau)."""
+    o = 0
+    e = buf[o:o + n]
+    o += n
+    ef = buf[o:o + n]
+    o += n
+    phr = buf[o:o + p]
+    o += p
+    yd = buf[o:o + n * p].reshape((n, p))
+    o += n * p
+    ydd = buf[o:o + n * p].reshape((n, p))
+    o += n * p
+    v = []
+    for k in range(8):
+        v.append(buf[o:o + m])
+        o += m
+    om6 = buf[o:o + m * n].reshape((m, n))
+    o += m * n
+    om7 = buf[o:o + m * m].reshape((m, m))
+    o += m * m
+    w = []
+    for k in range(5):
+        w.append(buf[o:o + m])
+        o += m
+    return (e, ef, phr, yd, ydd, v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7],
+            om6, om7, w[0], w[1], w[2], w[3], w[4])
+
+
 _OUT_NAMES = ("e", "ef", "phr", "yd", "ydd", "l", "x2d", "eta_f", "g", "omega0", "kf", "f_d",
               "x2d_known", "omega6", "omega7", "eta_b", "obs0", "omega5", "kb", "tau")
 
 
-def _out_arrays(n, m, p):
-    shapes = (n, n, p, (n, p), (n, p), m, m, m, m, m, m, m, m, (m, n), (m, m), m, m, m, m, m)
-    return tuple(np.zeros(s) for s in shapes)
+def _out_buffer(n, m, p):
+    """The flat signal buffer of obs_eval and its views (obs_out_views)."""
+    buf = np.zeros(2 * n + p + 2 * n * p + 13 * m + m * n + m * m)
+    return buf, obs_out_views(buf, n, m, p)
 
 
 @register("psfb-observer")
@@ -433,7 +466,7 @@ class PSFBObserver(AdaptiveLinkLaw):
             self._kargs = (self.link.kargs, c(self._bias, dtype=float), c(mdl.null_vector, dtype=float),
                            c(mdl.jj, dtype=float), c(mdl.r_a, dtype=float), c(self.s2, dtype=float),
                            c(self.s3, dtype=float), lp)
-            self._outs = _out_arrays(n, m, p)
+            self._buf, self._outs = _out_buffer(n, m, p)
             self._xdot = np.zeros(self.layout.size)
             lin = {name: (ad, bd) for _, ad, bd, name in self._linear}
             self._zoh = tuple(c(v, dtype=float) for v in lin["w"])
@@ -510,7 +543,7 @@ class PSFBObserver(AdaptiveLinkLaw):
         uu = np.empty(0) if u is None else np.ascontiguousarray(u, dtype=float)
         obs_eval(float(t), self.traj.params(), np.ascontiguousarray(xc, dtype=float),
                  np.ascontiguousarray(meas.q, dtype=float), np.ascontiguousarray(meas.tension, dtype=float),
-                 self.yd0e0, *args, uu, self._outs, xdot)
+                 self.yd0e0, *args, uu, self._buf, xdot)
         return xdot
 
     def evaluate(self, t, xc, meas):
@@ -556,7 +589,7 @@ class PSFBObserver(AdaptiveLinkLaw):
             self.reset(meas)
         args = self._kernel_args()
         obs_step(float(t), self.xc, np.ascontiguousarray(meas.q, dtype=float),
-                 np.ascontiguousarray(meas.tension, dtype=float), self.yd0e0, *args, self._outs,
+                 np.ascontiguousarray(meas.tension, dtype=float), self.yd0e0, *args, self._buf,
                  self._xdot, self._zoh, self.period_s, self.traj.params())
         return TendonCommand(tau=self._outs[-1].copy())
 
@@ -643,7 +676,7 @@ def _warm():
         xc = np.zeros(n + 2 * p + m)
         tp = (np.full(n, 0.5), np.full(n, 0.5), np.full(n, 0.3), np.full(n, 3, dtype=np.int64),
               np.zeros(n), np.zeros(n), np.zeros((n, 7, 19)))
-        outs = _out_arrays(n, m, p)
+        outs = _out_buffer(n, m, p)[0]
         xdot = np.zeros(xc.shape[0])
         obs_step(0.01, xc, np.zeros(n), np.full(m, 5.0), np.zeros(p), *args, lp, outs, xdot,
                  (np.eye(n), np.eye(n)), 1e-3, tp)
