@@ -27,18 +27,22 @@ def run_offline(exp: Experiment, progress=None, log=None):
     ctrl.sup.armed()               # the enable handshake is implicit offline (no status frames)
     total = n_periods(exp)
     T = exp.run.period_s
+    rig.reserve(total)
+    # the period's calls, looked up once (the loop does nothing else)
+    sensor_frames, rig_handle, ctrl_handle, advance = rig.sensor_frames, rig.handle, ctrl.handle, rig.advance
+    sup = ctrl.sup
     for k in range(total):
-        for frame in rig.sensor_frames():
+        for frame in sensor_frames():
             if log is not None:
                 frame.timestamp = k * T
                 log(frame)
-            for reply in ctrl.handle(frame):
+            for reply in ctrl_handle(frame):
                 if log is not None:
                     reply.timestamp = k * T
                     log(reply)
-                rig.handle(reply)
-        rig.advance()
-        if ctrl.sup.state == "SAFE_STOP":
+                rig_handle(reply)
+        advance()
+        if sup.state == "SAFE_STOP":
             break                  # the controller stopped on a latched fault
         if progress is not None and k % 1000 == 0:
             progress(k, total)

@@ -117,6 +117,7 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
     status_every = max(1, int(round(0.01 / core.T)))
     T = core.T
     timing = timing if timing is not None else RigTiming(n_periods)
+    core.reserve(n_periods)
     tuned = rt is not None and rt.mode == "tuned" and not lockstep
     k = 0
 

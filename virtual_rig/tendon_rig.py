@@ -49,23 +49,32 @@ def amplifier_torque_k(codes, enabled, on, apar, tau, clamped, clamp_counts):
         tau[i] = kt * cur if (on and enabled[i]) else 0.0
 
 
+# fbuf, the rig's float64 period buffer: [kt, i_max, lsb, tau (m), noisy (m), ld (m), noise std (m)]
+_TAU = 3
+
+
 @kernel
-def tendon_sensor_k(x, n, m, par, noise_std, z, noisy, ld):
-    """The load cells' tensions at x plus noise: noisy = f(x) + noise_std * z."""
-    tendon_tension_k(x, n, m, par, noisy, ld)
+def tendon_sensor_k(x, n, par, fbuf, z):
+    """The load cells' tensions at x plus noise: noisy = f(x) + noise_std * z, into fbuf."""
+    m = z.shape[0]
+    noisy = fbuf[_TAU + m:_TAU + 2 * m]
+    std = fbuf[_TAU + 3 * m:_TAU + 4 * m]
+    tendon_tension_k(x, n, m, par, noisy, fbuf[_TAU + 2 * m:_TAU + 3 * m])
     for i in range(m):
-        noisy[i] = noisy[i] + noise_std[i] * z[i]
+        noisy[i] = noisy[i] + std[i] * z[i]
 
 
 @kernel
-def tendon_period_k(x, codes, enabled, on, apar, model, par, period_s, substeps, work,
-                    tau, clamped, clamp_counts, rec, row, t):
-    """One rig period: the amplifiers' torques for `codes`, the truth row of t_k
+def tendon_period_k(x, ibuf, bbuf, fbuf, on, model, par, period_s, substeps, work, rec, row, t):
+    """One rig period: the amplifiers' torques for the applied codes (ibuf = [applied (m),
+    clamp counts (m)], bbuf = [enabled (m), clamped (m)]), the truth row of t_k
     rec[row] = [t, x, tension(x), tau, output on], then the plant's RK4 period (x in place)."""
-    m = codes.shape[0]
+    m = ibuf.shape[0] // 2
     size = x.shape[0]
     n = (size - 2 * m) // 2
-    amplifier_torque_k(codes, enabled, on, apar, tau, clamped, clamp_counts)
+    tau = fbuf[_TAU:_TAU + m]
+    enabled = bbuf[:m]
+    amplifier_torque_k(ibuf[:m], enabled, on, fbuf[:3], tau, bbuf[m:], ibuf[m:])
     r = rec[row]
     r[0] = t
     for j in range(size):
@@ -89,21 +98,27 @@ class TendonRigCore(RigCoreBase):
         codec = TendonRigCodec(params.n, m, self.encoder, self.cells, self.amp, channel=channel)
         super().__init__(codec, m, period_s, delay_periods, watchdog_s, lockstep)
         self.rng = np.random.default_rng(params.seed)
-        # the period's arrays, allocated once
-        self._apar = np.array([self.amp.kt_nm_per_a, self.amp.i_max_a, self.amp.lsb_a], dtype=np.float64)
-        self._noise_std = np.ascontiguousarray(params.cell_noise, dtype=np.float64)
+        # the period's arrays, allocated once; the amplifier state of RigCoreBase becomes views
+        # of three buffers so that the period kernel takes few arguments
+        self._ibuf = np.zeros(2 * m, dtype=np.int64)
+        self._bbuf = np.zeros(2 * m, dtype=bool)
+        self._fbuf = np.zeros(_TAU + 4 * m)
+        self.applied, self.clamp_counts = self._ibuf[:m], self._ibuf[m:]
+        self.enabled, self.clamped = self._bbuf[:m], self._bbuf[m:]
+        self._fbuf[:_TAU] = (self.amp.kt_nm_per_a, self.amp.i_max_a, self.amp.lsb_a)
+        self._fbuf[_TAU + 3 * m:] = params.cell_noise
+        self._apar = self._fbuf[:_TAU]
+        self._noisy = self._fbuf[_TAU + m:_TAU + 2 * m]
         self._noise = np.zeros((0, m))
         self._noise_row = 0
-        self._noisy = np.zeros(m)
-        self._ld = np.zeros(m)
-        self._tau = np.zeros(m)
         self.size = 2 * (n + m)
         self._rec = RecordRows(1 + self.size + 3 * m)
+        x = self.plant.x            # the plant's own array, advanced in place (views stay valid)
+        self._xv = (x, x[:n], x[2 * n:2 * n + m])
 
     def _views(self):
-        x = self.plant.x
-        n, m = self.p.n, self.p.m
-        return x, x[:n], x[2 * n:2 * n + m]
+        """(x, q, theta) as views of the plant's state."""
+        return self._xv
 
     # ------------------------------------------------------------------ frames out
     def _cell_readings(self) -> np.ndarray:
@@ -114,7 +129,7 @@ class TendonRigCore(RigCoreBase):
         z = self._noise[self._noise_row]
         self._noise_row += 1
         pl = self.plant
-        tendon_sensor_k(pl.x, pl.n, pl.m, pl.par, self._noise_std, z, self._noisy, self._ld)
+        tendon_sensor_k(self._xv[0], pl.n, pl.par, self._fbuf, z)
         return self._noisy
 
     def sensor_frames(self):
@@ -148,9 +163,8 @@ class TendonRigCore(RigCoreBase):
         if rec.n == rec.a.shape[0]:
             rec.grow()
         pl = self.plant
-        tendon_period_k(pl.x, self.applied, self.enabled, not (self.watchdog_tripped or self.amp_fault),
-                        self._apar, pl.model_code, pl.par, self.T, pl.substeps, pl._work, self._tau,
-                        self.clamped, self.clamp_counts, rec.a, rec.n, self.k * self.T)
+        tendon_period_k(self._xv[0], self._ibuf, self._bbuf, self._fbuf, not (self.watchdog_tripped or self.amp_fault),
+                        pl.model_code, pl.par, self.T, pl.substeps, pl._work, rec.a, rec.n, self.k * self.T)
         rec.n += 1
 
     def truth(self) -> dict[str, np.ndarray]:
@@ -178,10 +192,10 @@ def _warm_up() -> None:
     codes, en = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=bool)
     apar = np.array([0.03, 11.0, 0.005])
     tau, cl, cc = np.zeros(m), np.zeros(m, dtype=bool), np.zeros(m, dtype=np.int64)
-    tendon_sensor_k(x, n, m, par, np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m))
+    fbuf = np.zeros(_TAU + 4 * m)
+    tendon_sensor_k(x, n, par, fbuf, np.zeros(m))
     amplifier_torque_k(codes, en, True, apar, tau, cl, cc)
-    tendon_period_k(x, codes, en, True, apar, PLANAR_TWO_LINK, par, 0.001, 4, np.zeros((7, size)),
-                    tau, cl, cc, np.zeros((1, 1 + size + 3 * m)), 0, 0.0)
-
+    tendon_period_k(x, np.zeros(2 * m, dtype=np.int64), np.zeros(2 * m, dtype=bool), fbuf, True, PLANAR_TWO_LINK,
+                    par, 0.001, 4, np.zeros((7, size)), np.zeros((1, 1 + size + 3 * m)), 0, 0.0)
 
 register_warmup("tendon rig", _warm_up)
