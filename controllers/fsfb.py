@@ -524,6 +524,17 @@ class FSFB(ContinuousLaw):
         xdot = self._run(t, xc, meas)
         return self._outs[0].copy(), xdot
 
+    def rhs_arrays(self, t, xc, q, qd, th, thd, f):
+        """(u, x_c') for the continuous runner from plain arrays (measured q', theta'): one
+        fsfb_eval call; returns the law's own buffers (valid until the next call)."""
+        mdl, fp, sp = self._kernel_args()
+        c = lambda v: np.ascontiguousarray(v, dtype=float)                # noqa: E731
+        q, th = c(q), c(th)
+        hq, ht = qd is not None, thd is not None
+        fsfb_eval(float(t), self.traj.params(), c(xc), q, c(qd) if hq else q, th, c(thd) if ht else th,
+                  c(f), hq, ht, float(self.wc), mdl, fp, sp, self._buf, self._xdot)
+        return self._outs[0], self._xdot
+
     def step(self, t, meas):
         """Sampled law: tau_k from the estimates k_v (y_k - z_k), then the exact-ZOH update
         z+ = e^{-w_c T} z + (1 - e^{-w_c T}) y_k (declare_linear). Equivalently

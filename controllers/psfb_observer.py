@@ -580,6 +580,15 @@ class PSFBObserver(AdaptiveLinkLaw):
         xdot = self._run(t, xc, meas)
         return self._outs[-1].copy(), xdot
 
+    def rhs_arrays(self, t, xc, q, qd, th, thd, f):
+        """(u, x_c') for the continuous runner from plain arrays: one obs_eval call; returns the
+        law's own buffers (valid until the next call). Only q and f are used (Sec. 3.3)."""
+        args = self._kernel_args()
+        obs_eval(float(t), self.traj.params(), np.ascontiguousarray(xc, dtype=float),
+                 np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(f, dtype=float),
+                 self.yd0e0, *args, np.empty(0), self._buf, self._xdot)
+        return self._outs[-1], self._xdot
+
     def linear_input(self, name, t, xc, meas, u):
         return self._outs[0].copy()                  # e of the last evaluation; only "w" is linear
 
