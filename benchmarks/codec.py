@@ -1,6 +1,6 @@
 """Encode/decode cost per CAN frame and per period (issue 7).
 
-    python benchmarks/codec.py [--config tendon-2link-4motor] [--count 3000] [--reference]
+    python benchmarks/codec.py [--config tendon-2link-4motor] [--count 3000] [--reference] [--laws pid,psfb]
 
 `--reference` runs the same cores with every message on the cantools path (the compiled
 codecs of drivers/codec_kernels.py switched off per message, as after a failed load-time
@@ -9,7 +9,9 @@ check), so the speed-up is a ratio of two runs of this script on the same machin
 Per DBC message of the rig's layout: MessageCodec.encode (raw signals -> bytes, E2E CRC)
 and decode (length, CRC check, signals), median and p99 in us; then per period: the rig's
 sensor set (plant tension, noise, counts, codes, frames) and the controller's whole answer
-(decode of the sensor frames, law step, command encode; core.handle); and the E2E CRC
+(decode of the sensor frames, supervision, law step, command encode; core.handle) for each
+law of --laws (pid and psfb: the issue 16 goal, p50 <= 40 us and p99 <= 100 us), each on the
+sensor frames of its own closed loop; and the E2E CRC
 both ways: cantools.autosar.end_to_end over crccheck (bit by bit) and the 256-entry table
 of crccheck's own results the codecs use (drivers/frames.py Profile2Crc). gc left on.
 """
@@ -44,6 +46,7 @@ def main() -> int:
     ap.add_argument("--config", default="tendon-2link-4motor")
     ap.add_argument("--count", type=int, default=3000)
     ap.add_argument("--reference", action="store_true", help="cantools codecs instead of the compiled ones")
+    ap.add_argument("--laws", default="pid,psfb", help="laws whose controller period is timed (comma-separated)")
     args = ap.parse_args()
     from models.jit import warm_up
     warm_up()
@@ -81,26 +84,37 @@ def main() -> int:
                 rig.handle(r)
         rig.advance()
     print(row("rig: sensor set of one period", timed(rig.sensor_frames, args.count)))
-    _, ctrl2 = make_cores(exp, "pid")
-    it = iter(frames)
+    goal = "goal p50 <= 40 us, p99 <= 100 us"
+    for law_name in args.laws.split(","):
+        rig_l, ctrl_l = make_cores(exp, law_name)
+        rig_l.handle(ctrl_l.enable_frame(True))
+        sets = []
+        for _ in range(args.count):                       # this law's own closed loop
+            sets.append(rig_l.sensor_frames())
+            for f in sets[-1]:
+                for r in ctrl_l.handle(f):
+                    rig_l.handle(r)
+            rig_l.advance()
+        _, ctrl2 = make_cores(exp, law_name)
+        it = iter(sets)
 
-    def answer():
-        for f in next(it):
-            ctrl2.handle(f)
-    law_us = []
-    step = ctrl2.law.step
+        def answer():
+            for f in next(it):
+                ctrl2.handle(f)
+        law_us = []
+        step = ctrl2.law.step
 
-    def timed_step(t, meas):
-        t0 = time.perf_counter_ns()
-        out = step(t, meas)
-        law_us.append((time.perf_counter_ns() - t0) / 1000.0)
-        return out
-    ctrl2.law.step = timed_step
-    whole = timed(answer, args.count)
-    law = np.array(law_us[-len(whole):])
-    print(row("controller: one period (pid)", whole))
-    print(row("  of which law.step", law))
-    print(row("  without the law", whole - law))
+        def timed_step(t, meas):
+            t0 = time.perf_counter_ns()
+            out = step(t, meas)
+            law_us.append((time.perf_counter_ns() - t0) / 1000.0)
+            return out
+        ctrl2.law.step = timed_step
+        whole = timed(answer, args.count)
+        law = np.array(law_us[-len(whole):])
+        print(row(f"controller: one period ({law_name})", whole) + f"   ({goal})")
+        print(row("  of which law.step", law))
+        print(row("  without the law", whole - law))
     n_crc = len(lay.sensor_messages) + len(lay.command_messages)
     print(f"E2E CRCs per period: {n_crc} (sensor decode + command encode) = "
           f"{n_crc * np.median(crc_us):.0f} us of the controller's period at the median")
