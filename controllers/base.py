@@ -151,7 +151,7 @@ def bias_terms_into(bias, nb, f, s):
         xi = ((fmin - f[i]) / nb[i]).real
         if xi > mx:
             mx = xi
-    s[0] = np.exp((fb - mx) / w + 0.0 * f[0])
+    s[0] = np.exp((fb - mx) / w)
     zs = s[0]
     for i in range(m):
         s[i + 1] = np.exp(((fmin - f[i]) / nb[i] - mx) / w)

@@ -31,10 +31,64 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.base import register
-from controllers.pid import PID
+from controllers.pid import PID, pid_advance, pid_link_tension
+from models.jit import kernel, mat, vec
 from models.signals import TendonCommand, TendonMeasurement
-from models.trajectory import SineRamp, Trajectory
+from models.trajectory import SineRamp, Trajectory, traj_rows
 from models.validate import ConfigError, as_float, as_vector
+
+
+@kernel
+def calibrate_ramp(t, sc):
+    """r(t) of the module docstring, ignoring the guard. sc = Calibrate._schedule()."""
+    low, high, ramp_s, settle_s, cycles, r0 = sc[0], sc[1], sc[4], sc[5], sc[6], sc[9]
+    if t < settle_s:
+        s = 0.5 * (1.0 - np.cos(np.pi * t / settle_s))
+        return r0 + (low - r0) * s
+    tau = t - settle_s
+    if tau >= 2 * cycles * ramp_s:
+        return low
+    leg = tau / ramp_s
+    frac = leg - np.floor(leg)
+    up = int(np.floor(leg)) % 2 == 0
+    return low + (high - low) * (frac if up else 1.0 - frac)
+
+
+@kernel
+def calibrate_step(t, q, tension, saturated, z, integral, P, T, sc, trip, tb, tt, tpow, work, tau_out):
+    """One period of the calibrate law (module docstring): PID hold tensions (pid_link_tension),
+    the ramp with the tension guard (trip latched in `trip` = [t_trip, r at t_trip]), the floor
+    along n_b, the limit, tau = R_a f; PID states advanced. P, T: the PID pack (PID._pack)."""
+    kp, kd, ki, jj, ra, nb = vec(P, T, 0), vec(P, T, 1), vec(P, T, 2), mat(P, T, 3), vec(P, T, 4), vec(P, T, 5)
+    pc = vec(P, T, 7)
+    wd, a, period_s = pc[0], pc[1], pc[2]
+    low, fmax, floor, rate = sc[0], sc[2], sc[3], sc[7]
+    n, m = q.shape[0], jj.shape[0]
+    rows = work[:n].reshape((1, n))
+    traj_rows(t, 0, tb, tt, tpow, rows)
+    e = work[n:2 * n]
+    for j in range(n):
+        e[j] = rows[0, j] - q[j]
+    ed = work[2 * n:3 * n]
+    f = work[3 * n:3 * n + m]
+    pid_link_tension(e, z, integral, kp, kd, ki, wd, jj, ra, f, ed)
+    r = calibrate_ramp(t, sc)
+    over = False
+    for i in range(m):
+        if tension[i] > fmax or saturated[i]:
+            over = True
+    if over and trip[0] < 0:
+        trip[0] = t
+        trip[1] = calibrate_ramp(max(t - period_s, 0.0), sc)
+    if trip[0] >= 0:
+        r = min(r, max(low, trip[1] - rate * (t - trip[0])))
+    lift = 0.0
+    for i in range(m):
+        f[i] = f[i] + r * nb[i]
+        lift = max(lift, (floor - f[i]) / nb[i])
+    for i in range(m):
+        tau_out[i] = ra[i] * min(f[i] + lift * nb[i], fmax)
+    pid_advance(e, z, integral, a, period_s)
 
 
 @register("calibrate")
@@ -80,37 +134,24 @@ class Calibrate(PID):
         self.r0 = float(np.clip(np.min(meas.tension / nb), self.low, self.high))
         self.trip = np.array([-1.0, 0.0])
 
-    def ramp(self, t: float) -> float:
-        """r(t) of the module docstring, ignoring the guard."""
-        if t < self.settle_s:
-            s = 0.5 * (1.0 - np.cos(np.pi * t / self.settle_s))
-            return self.r0 + (self.low - self.r0) * s
-        tau = t - self.settle_s
-        if tau >= 2 * self.cycles * self.ramp_s:
-            return self.low
-        leg = tau / self.ramp_s
-        frac = leg - np.floor(leg)
-        up = int(np.floor(leg)) % 2 == 0
-        return self.low + (self.high - self.low) * (frac if up else 1.0 - frac)
+    def _schedule(self) -> np.ndarray:
+        return np.array([self.low, self.high, self.fmax, self.floor, self.ramp_s, self.settle_s,
+                         float(self.cycles), self.rate, self.period_s, self.r0])
 
-    def bias(self, t: float, meas: TendonMeasurement) -> float:
-        r = self.ramp(t)
-        over = np.any(meas.tension > self.fmax) or np.any(meas.saturated)
-        if over and self.trip[0] < 0:
-            self.trip = np.array([t, self.ramp(max(t - self.period_s, 0.0))])
-        if self.trip[0] >= 0:
-            r = min(r, max(self.low, self.trip[1] - self.rate * (t - self.trip[0])))
-        return r
+    def ramp(self, t: float) -> float:
+        """r(t) of the module docstring, ignoring the guard (`calibrate_ramp`)."""
+        return calibrate_ramp(float(t), self._schedule())
 
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
-        e = self.traj.eval(t, 0)[0] - meas.q
-        f_hold, _ = self.link_tension(e)
-        nb = self.model.null_vector
-        f = f_hold + self.bias(t, meas) * nb
-        f = f + max(0.0, float(np.max((self.floor - f) / nb))) * nb
-        f = np.minimum(f, self.fmax)
-        self.advance(e)
-        return TendonCommand(tau=self.model.r_a * f)
+        tau = np.empty(self.model.m)
+        sat = np.asarray(meas.saturated, dtype=np.bool_)
+        if sat.shape[0] != self.model.m:
+            sat = np.zeros(self.model.m, dtype=np.bool_)
+        tr = self.traj
+        calibrate_step(float(t), np.asarray(meas.q, dtype=float), np.asarray(meas.tension, dtype=float), sat,
+                       self.z, self.integral, self._pack.buf, self._pack.tab, self._schedule(), self.trip,
+                       tr.tb, tr.tt, tr.power, self._work, tau)
+        return TendonCommand(tau=tau)
 
     def state(self):
         out = super().state()

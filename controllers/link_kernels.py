@@ -42,18 +42,16 @@ def link_tension_into(lk, e, ef, yd, phr, tmp, out):
     k, ks, pinv = lk[4], lk[5], lk[8]
     n, p = yd.shape
     m = pinv.shape[0]
-    for i in range(n):
-        acc = 0.0 * out[0]
+    for i in range(n):                  # sums accumulate in the outputs (zeroed first: never
+        tmp[i] = 0.0                    # read what an np.empty buffer held)
         for j in range(p):
-            acc = acc - yd[i, j] * phr[j]
+            tmp[i] -= yd[i, j] * phr[j]
         for j in range(n):
-            acc = acc + ks[i, j] * (k[j] * ef[j] - e[j])
-        tmp[i] = acc
+            tmp[i] += ks[i, j] * (k[j] * ef[j] - e[j])
     for r in range(m):
-        acc = 0.0 * out[0]
+        out[r] = 0.0
         for i in range(n):
-            acc = acc + pinv[r, i] * tmp[i]
-        out[r] = acc
+            out[r] += pinv[r, i] * tmp[i]
     return out
 
 
@@ -65,13 +63,11 @@ def link_rates_into(lk, w, e, ef, yd, ydd, wdot, i1dot, i2dot):
     for i in range(n):
         wdot[i] = -lam[i] * w[i] + c[i] * e[i]
     for j in range(p):
-        acc1 = 0.0 * i1dot[0]
-        acc2 = 0.0 * i2dot[0]
+        i1dot[j] = 0.0
+        i2dot[j] = 0.0
         for i in range(n):
-            acc1 = acc1 + yd[i, j] * (a1[i] * e[i] + a2[i] * ef[i])
-            acc2 = acc2 + ydd[i, j] * e[i]
-        i1dot[j] = acc1
-        i2dot[j] = acc2
+            i1dot[j] += yd[i, j] * (a1[i] * e[i] + a2[i] * ef[i])
+            i2dot[j] += ydd[i, j] * e[i]
 
 
 @kernel
@@ -90,20 +86,18 @@ def desired_tension_into(lk, bias, nb, d, e, ef, phr, yd, ydd, tmp, s, fd_out, f
     # a' along the known directions e' -> -a1 e - a2 e_f, e_f' -> -a3 e_f + a2 e
     v = tmp[n:2 * n]
     for i in range(n):
-        acc = 0.0 * fd_out[0]
+        v[i] = 0.0
         for j in range(p):
-            acc = acc - ydd[i, j] * phr[j]
+            v[i] -= ydd[i, j] * phr[j]
         for j in range(n):
-            acc = acc + ks[i, j] * (k[j] * (-a3[j] * ef[j] + a2[j] * e[j]) - (-a1[j] * e[j] - a2[j] * ef[j]))
-        v[i] = acc
+            v[i] += ks[i, j] * (k[j] * (-a3[j] * ef[j] + a2[j] * e[j]) - (-a1[j] * e[j] - a2[j] * ef[j]))
     for r in range(m):
-        acc = 0.0 * fd_out[0]
+        f0_out[r] = 0.0
         for i in range(n):
-            acc = acc + pinv[r, i] * v[i]
-        f0_out[r] = acc
+            f0_out[r] += pinv[r, i] * v[i]
     lam = bias_terms_into(bias, nb, a, s)
-    gdot = 0.0 * fd_out[0]                          # bias_gradient(a) @ a_dot0 = -s[1:]/nb . a0
-    for r in range(m):
+    gdot = -s[1] / nb[0] * f0_out[0]               # bias_gradient(a) @ a_dot0 = -s[1:]/nb . a0
+    for r in range(1, m):
         gdot = gdot - s[r + 1] / nb[r] * f0_out[r]
     for r in range(m):
         fd_out[r] = a[r] + lam * nb[r]
