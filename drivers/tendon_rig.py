@@ -214,7 +214,8 @@ class TendonRigCodec:
 
     def _messages(self, codecs, out) -> list[can.Message]:
         ch = self.channel
-        return [can.Message(arbitration_id=c.frame_id, is_extended_id=False, data=out[j, :c.length].tobytes(),
+        # a bytearray is what can.Message keeps (bytes would be copied once more)
+        return [can.Message(arbitration_id=c.frame_id, is_extended_id=False, data=bytearray(out[j, :c.length]),
                             channel=ch) for j, c in enumerate(codecs)]
 
     # ---------------------------------------------------------------- rig side

@@ -365,7 +365,7 @@ class TendonControllerCore(ControllerCoreBase):
         self._currents = np.zeros(m)
         self._codes = np.zeros(m, dtype=np.int64)
         self._qd_rows = np.zeros((1, n))
-        self._slack = self.sup.slack_timers(m)
+        self.sup.slack_timers(m)                  # the core passes sup._slack to tendon_set
         self._mcode = 0
         self._traj = None
         self._traj_args: tuple = ()
@@ -391,10 +391,9 @@ class TendonControllerCore(ControllerCoreBase):
 
     def _convert(self, k: int, measure: bool, now: float) -> None:
         c, sup = self.codec, self.sup
-        self._slack = sup.slack_timers(self.m)
         self._mcode = tendon_set(self.classifier.st, c.value_chan, self.assembler.unw, c.encoder.wire_bits, c.fpar,
                                  self._rec, self._sat, self._row, self.n, self.m, measure, k, self._amps_on,
-                                 self._slack, sup._lp)
+                                 sup._slack, sup._lp)          # >= m timers (slack_timers in __init__)
 
     def _period(self, counter: int, now: float):
         r, n, m = self._row, self.n, self.m
@@ -427,18 +426,21 @@ class TendonControllerCore(ControllerCoreBase):
             self._traj = traj
             self._traj_args = traj.params() if isinstance(traj, Trajectory) else ()
         ta = self._traj_args
+        if ta and "eval" in traj.__dict__:
+            ta = ()          # eval wrapped on the instance (hil/faults.py setpoint): record what it returns
+        use_traj = bool(ta)
         if not ta:
             ta = (self._tau_zero, self._tau_zero, self._tau_zero, self._codes, self._tau_zero, self._tau_zero,
                   np.zeros((1, 1, 1)))
         # the torque the amplifier will really produce: the set-point code's current
         res = tendon_answer(tau_req, check, t, self._rec, r, self.n, c.apar, self._currents, self._codes,
                             self.clamp_counts, self._pack, c.command_chan, c.command_raw, c.command_mi, counter,
-                            c.command_out, c.frames.cdb.lay, c.frames.cdb.glob, bool(self._traj_args),
+                            c.command_out, c.frames.cdb.lay, c.frames.cdb.glob, use_traj,
                             self._qd_rows, *ta)
         if res == 1:
             self.sup.output_failed(tau_req, now, self.k)
             return None
-        if not self._traj_args:
+        if not use_traj:
             row = self._rec[r]
             n = self.n
             row[1 + n:1 + 2 * n] = traj.eval(t, 0)[0]
