@@ -762,6 +762,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
+        if args.cmd not in ("busload", "hub"):
+            from hil.kernels import ensure_compiled
+            ensure_compiled()
         return args.func(args)
     except ConfigError as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
