@@ -19,7 +19,7 @@ from drivers.tendon_rig import (SensorAssembler, TendonRigCodec, command_codes_k
 from hil.supervisor import FAULT_CODES, Limits, SupervisionSettings, Supervisor, all_finite, sup_frame, sup_measure
 from models.jit import kernel, register_warmup
 from models.signals import TendonMeasurement
-from models.trajectory import Trajectory, sine_ramp_rows
+from models.trajectory import SineRamp, Trajectory, traj_rows
 
 CTRL_STATES = {"INIT": 0, "READY": 1, "RUNNING": 2, "DONE": 3, "FAULT": 4, "DRYRUN": 5, "ARMED": 6,
                "SAFE_STOP": 7}
@@ -85,24 +85,26 @@ def tendon_set(st, chan, unw, wire_bits, fpar, rec, sat, r, n, m, measure, k, am
 
 
 @kernel
-def tendon_answer(tau_req, check, t, rec, r, n, apar, currents, codes, clamp_counts, pack, chan, raw, msgs,
-                  counter, out, lay, glob, use_traj, qd_rows, amp, omega, ramp_a, power, phase, offset, polys):
+def tendon_answer(tau_req, check, t, rec, r, n, apar, work, codes, clamp_counts, pack, chan, raw, msgs,
+                  counter, out, lay, glob, use_traj, tb, tt, power):
     """The period's answer into results row r: 1 (nothing done) if `check` and the law's torques
     are not all finite; else set-point codes and the torque the amplifier will produce
     (command_codes_kernel), the command frames packed into out (if `pack`: pack_channels'
-    result, 0 = ok, is returned), t, q_d (the trajectory kernel, if use_traj), e = q_d - q,
-    tau_requested."""
+    result, 0 = ok, is returned), t, q_d (the trajectory kernel on the Trajectory's pack, as the
+    laws evaluate it, if use_traj), e = q_d - q, tau_requested. work: m + n float scratch."""
     if check and not all_finite(tau_req):
         return 1
     m = tau_req.shape[0]
     row = rec[r]
+    currents = work[:m]
     command_codes_kernel(tau_req, apar, currents, codes, row[1 + 3 * n + 2 * m:1 + 3 * n + 3 * m], clamp_counts)
     err = 0
     if pack:
         err = pack_channels(codes, 0, 0, chan, raw, msgs, counter, out, lay, glob)
     row[0] = t
     if use_traj:
-        sine_ramp_rows(t, 0, amp, omega, ramp_a, power, phase, offset, polys, qd_rows)
+        qd_rows = work[m:m + n].reshape((1, n))
+        traj_rows(t, 0, tb, tt, power, qd_rows)
         for j in range(n):
             row[1 + n + j] = qd_rows[0, j]
             row[1 + 2 * n + j] = qd_rows[0, j] - row[1 + j]
@@ -362,13 +364,14 @@ class TendonControllerCore(ControllerCoreBase):
         self._rec = np.zeros((0, c))
         self._sat = np.zeros((0, m), dtype=bool)
         self._tau_zero = np.zeros(m)
-        self._currents = np.zeros(m)
+        self._work = np.zeros(m + n)
         self._codes = np.zeros(m, dtype=np.int64)
-        self._qd_rows = np.zeros((1, n))
         self.sup.slack_timers(m)                  # the core passes sup._slack to tendon_set
         self._mcode = 0
         self._traj = None
         self._traj_args: tuple = ()
+        _tr = Trajectory([SineRamp(0.0, 1.0, 1.0)] * n)          # argument types only (use_traj False)
+        self._no_traj = (_tr.tb, _tr.tt, _tr.power)
         self._pack = bool(codec.compiled)
         self._grow()
 
@@ -424,19 +427,17 @@ class TendonControllerCore(ControllerCoreBase):
         traj = self.law.traj
         if traj is not self._traj:
             self._traj = traj
-            self._traj_args = traj.params() if isinstance(traj, Trajectory) else ()
+            self._traj_args = (traj.tb, traj.tt, traj.power) if isinstance(traj, Trajectory) else ()
         ta = self._traj_args
         if ta and "eval" in traj.__dict__:
             ta = ()          # eval wrapped on the instance (hil/faults.py setpoint): record what it returns
         use_traj = bool(ta)
         if not ta:
-            ta = (self._tau_zero, self._tau_zero, self._tau_zero, self._codes, self._tau_zero, self._tau_zero,
-                  np.zeros((1, 1, 1)))
+            ta = self._no_traj
         # the torque the amplifier will really produce: the set-point code's current
-        res = tendon_answer(tau_req, check, t, self._rec, r, self.n, c.apar, self._currents, self._codes,
+        res = tendon_answer(tau_req, check, t, self._rec, r, self.n, c.apar, self._work, self._codes,
                             self.clamp_counts, self._pack, c.command_chan, c.command_raw, c.command_mi, counter,
-                            c.command_out, c.frames.cdb.lay, c.frames.cdb.glob, use_traj,
-                            self._qd_rows, *ta)
+                            c.command_out, c.frames.cdb.lay, c.frames.cdb.glob, use_traj, *ta)
         if res == 1:
             self.sup.output_failed(tau_req, now, self.k)
             return None
@@ -498,13 +499,11 @@ def _warm_up() -> None:
     rec, sat = np.zeros((2, 1 + 3 * 2 + 4 * 4)), np.zeros((2, 4), dtype=bool)
     tendon_set(clf.st, codec.value_chan, asm.unw, codec.encoder.wire_bits, codec.fpar, rec, sat, 0, 2, 4, True, 0,
                True, sup.slack_timers(4), sup._lp)
-    from models.trajectory import SineRamp
     tr = Trajectory([SineRamp(0.5, 1.0, 1.0, 3), SineRamp(0.5, 1.5, 1.0, 3)])
     for check, use in ((True, True), (False, False)):
-        tendon_answer(np.zeros(4), check, 0.0, rec, 0, 2, codec.apar, np.zeros(4), np.zeros(4, dtype=np.int64),
+        tendon_answer(np.zeros(4), check, 0.0, rec, 0, 2, codec.apar, np.zeros(6), np.zeros(4, dtype=np.int64),
                       np.zeros(4, dtype=np.int64), True, codec.command_chan, codec.command_raw, codec.command_mi, 1,
-                      codec.command_out, codec.frames.cdb.lay, codec.frames.cdb.glob, use, np.zeros((1, 2)),
-                      *tr.params())
+                      codec.command_out, codec.frames.cdb.lay, codec.frames.cdb.glob, use, tr.tb, tr.tt, tr.power)
 
 
 register_warmup("controller core", _warm_up)

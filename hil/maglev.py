@@ -55,21 +55,23 @@ class MaglevControllerCore(ControllerCoreBase):
         self.clamp_counts = np.zeros(1, dtype=int)
         self.gap_out_of_range = 0
         self._cap = 0
-        self.rec: dict[str, np.ndarray] = {}
+        self._rec = np.zeros((0, len(self.REC)))          # one row per answered set, columns REC
         self._pos = np.zeros(1)
         self._got = (0.0, 0.0, 0, False)
         self._grow()
+
+    @property
+    def rec(self) -> dict[str, np.ndarray]:
+        """The results arrays by name (column views, recorded rows and the free ones)."""
+        return {k: self._rec[:, j] for j, k in enumerate(self.REC)}
 
     def _grow(self) -> None:
         if self._row < self._cap:
             return
         cap = max(1024, 2 * self._cap)
-        for k in self.REC:
-            a = np.zeros(cap)
-            if k in self.rec:
-                a[:self._cap] = self.rec[k][:self._cap]
-            self.rec[k] = a
-        self._cap = cap
+        rec = np.zeros((cap, len(self.REC)))
+        rec[:self._cap] = self._rec[:self._cap]
+        self._rec, self._cap = rec, cap
 
     def _convert(self, k: int, measure: bool, now: float) -> None:
         self._got = self.assembler.values()          # the limits check is in _period (gap range first)
@@ -104,15 +106,13 @@ class MaglevControllerCore(ControllerCoreBase):
         t = self.k * self.T
         frames, code, clamped = self.codec.encode_command(counter, volts)
         self.clamp_counts[0] += clamped
-        r, rec = self._row, self.rec
-        for key, val in (("t", t), ("z", z), ("z_d", z_d), ("e", e), ("e_f", e_f), ("i_c", i_c), ("u_d", u_d),
-                         ("eta_u", eta_u), ("v", self.codec.amp.voltage(code)[0]), ("v_requested", volts)):
-            rec[key][r] = val
+        r = self._row
+        self._rec[r] = (t, z, z_d, e, e_f, i_c, u_d, eta_u, self.codec.amp.voltage(code)[0], volts)   # REC order
         self._row = r + 1
         return frames
 
     def results(self) -> dict[str, np.ndarray]:
-        out = {k: self.rec[k][:self._row].copy() for k in self.REC}
+        out = {k: self._rec[:self._row, j].copy() for j, k in enumerate(self.REC)}
         out.update(self.stamps())
         return out
 
