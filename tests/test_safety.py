@@ -147,6 +147,26 @@ def test_stale_message_and_e2e_window():
     assert s2.fault == "e2e_errors"
 
 
+def test_e2e_window_on_arrays_counts_like_a_list_of_periods():
+    """The supervisor keeps its E2E window as runs on an int array (hil/supervisor.py
+    errors_add); it holds what a list of the bad frames' periods holds, with the periods
+    going back too (a ring that has to grow)."""
+    import random
+    from hil.supervisor import SI_TOTAL
+    rng = random.Random(16)
+    for _ in range(50):
+        s = _sup(e2e_max_errors=1000, e2e_window_s=rng.choice([0.01, 0.05, 0.2]))
+        window, k = [], 0
+        for _ in range(150):
+            k = max(0, k + rng.choice([0, 1, 1, 2, 9, -25]))
+            cls, lost = rng.choice(["ok", "ok", "crc", "repeated"]), rng.choice([0, 0, 2, -1, 30])
+            window += [k] * ((cls != "ok") + max(0, lost))
+            while window and window[0] <= k - s.window_periods:
+                window.pop(0)
+            s.frame("A", cls, lost, 0.0, k)
+            assert s._si[SI_TOTAL] == len(window)
+
+
 def test_own_stall_is_not_taken_for_a_silent_rig():
     """drivers/realtime.py StallMeter: an interval of this node longer than the waits it
     asked for (+ tolerance) is its own stall, left out of the sensor timeout; a rig that
