@@ -94,6 +94,7 @@ class ClosedLoop:
             self._next_report += self.report_every
             self.progress(t, self.nfev)
         npl, n, m = self.np, self.plant.n, self.plant.m
+        z = np.ascontiguousarray(z, dtype=float)     # solvers pass column views: one kernel layout
         xp = z[:npl]
         f = self.plant.tension(xp)
         u, xcd = self.law.rhs_arrays(t, z[npl:], xp[:n], xp[n:2 * n], xp[2 * n:2 * n + m], xp[2 * n + m:], f)
