@@ -122,7 +122,13 @@ class ControllerCoreBase:
     assembler, `_period(counter, got, now)` (limits check, law step, command frames; None if
     it tripped the supervisor) and `_zero(counter, got)` (the zero command of a faulted period).
 
-    `now` is monotonic seconds on the bus and k T offline; it only feeds the supervisor."""
+    `now` is monotonic seconds on the bus and k T offline; it only feeds the supervisor.
+
+    The period is a few kernel calls on preallocated arrays (issue 16): `rx_frame` per received
+    frame (classification, supervision, set assembly), then per complete set the rig kind's
+    `_convert` (tendon: `tendon_set`, channels and limits), the law's step and `_answer`
+    (tendon: `tendon_answer`, codes, command frames, the results row); Python only for what a
+    kernel reports (a fault to latch, a first frame of a class, RIG_Status)."""
 
     def __init__(self, law, codec, assembler, period_s: float, supervisor: Supervisor | None = None,
                  step_limits: dict | None = None):
