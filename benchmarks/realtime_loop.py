@@ -2,6 +2,7 @@
 
     python benchmarks/realtime_loop.py [--duration 60] [--period 0.001] [--laws pid psfb]
                                        [--config tendon-2link-4motor] [--out runs/bench-rt]
+                                       [--maglev] [--no-tendon]
 
 For each law, two runs of `hil run --pacing realtime` over the configured bus (here:
 udp_multicast in a private network namespace; socketcan where vcan0/can0 exists):
@@ -11,8 +12,12 @@ deadline, nothing else). Printed per run, from OUT/<law>-<mode>/summary.json (hi
 deadline-miss rate, sensor->command round trip at the rig (p50/p99/p99.9/max), the
 controller's receive->send time and law compute (p50/p99), how late the rig started its
 periods, CPU per process (CPU seconds / wall seconds) and the real-time set-up obtained.
-Goals of the issue (reported, not asserted): >= 99.9 % of deadlines met, p99 round trip
-<= 300 us.
+Periods that a stall measured by either node overlaps (drivers/realtime.py StallMeter: the
+process was provably not running, e.g. a vCPU taken away) are counted and printed apart
+(hil/timing.py in_stall); every miss counts in the total either way. `--maglev` adds the Ch.6
+maglev (maglev-zd1, maglev-psfb) at 1 kHz and 2 kHz.
+Goals (issue 16; reported, not asserted): >= 99.9 % of deadlines met, round trip p99 <= 300 us
+and p99.9 <= 1 ms, exit 0 in both modes.
 """
 from __future__ import annotations
 
@@ -42,11 +47,14 @@ def run_one(config: Path, law: str, mode: str, duration: float, period: float, o
         wall = time.monotonic() - t0
     finally:
         os.unlink(exp_path)
-    if r.returncode != 0:
+    if r.returncode != 0 and not (out / "summary.json").exists():
         tail = (r.stderr.strip().splitlines() or ["?"])[-1]
         return {"error": f"exit {r.returncode}: {tail}", "wall": wall}
     s = json.loads((out / "summary.json").read_text())
     s["bench_wall_s"] = wall
+    s["exit"] = r.returncode
+    if r.returncode != 0:
+        s["exit_reason"] = (r.stderr.strip().splitlines() or ["?"])[-1]
     s["warnings"] = [ln for ln in r.stderr.splitlines() if "no SCHED_FIFO" in ln or "not locked" in ln
                      or "timer slack" in ln]
     return s
@@ -66,6 +74,8 @@ def main() -> int:
     ap.add_argument("--laws", nargs="+", default=["pid", "psfb"])
     ap.add_argument("--modes", nargs="+", default=["tuned", "plain"], choices=["tuned", "plain"])
     ap.add_argument("--out", default=str(ROOT / "runs" / "bench-rt"))
+    ap.add_argument("--maglev", action="store_true", help="also the maglev at 1 kHz and 2 kHz")
+    ap.add_argument("--no-tendon", action="store_true", help="only the maglev runs")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -73,37 +83,54 @@ def main() -> int:
           f"{platform.python_version()}, kernel {platform.release()}; load {os.getloadavg()[0]:.2f}")
     print(f"closed loop {args.duration:g} s at {1 / args.period:g} Hz, {Path(args.config).stem}, "
           f"rig + controller processes; times in us")
+    runs = []
+    if not args.no_tendon:
+        runs += [(Path(args.config).resolve(), law, args.period) for law in args.laws]
+    if args.maglev:
+        mag = (ROOT / "configs" / "maglev-zd1.yaml").resolve()
+        runs += [(mag, "maglev-psfb", 0.001), (mag, "maglev-psfb", 0.0005)]
     rows = []
-    for law in args.laws:
+    for config, law, period in runs:
         for mode in args.modes:
-            s = run_one(Path(args.config).resolve(), law, mode, args.duration, args.period, out / f"{law}-{mode}")
-            rows.append((law, mode, s))
+            tag = f"{config.stem}-{law}-{1 / period:g}Hz-{mode}"
+            s = run_one(config, law, mode, args.duration, period, out / tag)
+            rows.append((tag, s))
             if "error" in s:
-                print(f"{law:>6} {mode:>6}: run failed ({s['error']})")
+                print(f"{tag}: run failed ({s['error']})")
                 continue
             t = s.get("timing", {})
             rig = s.get("rig", {})
             cpu_rig = rig.get("cpu_s", float("nan")) / max(rig.get("wall_s", float("nan")), 1e-9)
             cpu_ctl = s.get("cpu_s", float("nan")) / max(s.get("wall_s", float("nan")), 1e-9)
             rt = s.get("realtime", {})
-            print(f"{law:>6} {mode:>6}: deadlines missed {100 * t['deadline_miss_rate']:.3f} % "
-                  f"({t['deadline_misses']} of {t['periods'] - t['skipped_start_periods']}); "
-                  f"round trip p50/p99/p99.9/max {fmt(t['round_trip_us'])}; controller recv->answer "
+            err = (s["rms_error_deg"] if "rms_error_deg" in s else
+                   [1e6 * s["rms_error_m"]] if s.get("rms_error_m") is not None else [])   # deg / um
+            print(f"{tag}: exit {s['exit']}{' (' + s['exit_reason'] + ')' if s['exit'] else ''}; "
+                  f"deadlines missed {100 * t['deadline_miss_rate']:.3f} % "
+                  f"({t['deadline_misses']} of {t['periods'] - t['skipped_start_periods']}; "
+                  f"{t.get('deadline_misses_in_stalls', 'n/a')} inside {t.get('stall_periods', 'n/a')} periods "
+                  f"covered by measured stalls, {t.get('deadline_misses_outside_stalls', 'n/a')} outside); "
+                  f"round trip p50/p99/p99.9/max {fmt(t['round_trip_us'])} "
+                  f"(outside stalls {fmt(t.get('round_trip_outside_stalls_us', {}))}); controller recv->answer "
                   f"{fmt(t['controller_us'], ('p50', 'p99'))}, compute {fmt(t['compute_us'], ('p50', 'p99'))}; "
                   f"rig late start p50/p99 {fmt(t['wake_late_us'], ('p50', 'p99'))}; "
                   f"CPU rig {100 * cpu_rig:.0f} %, controller {100 * cpu_ctl:.0f} %; "
-                  f"wall {s['bench_wall_s']:.0f} s; RMS error {', '.join(f'{x:.3f}' for x in s['rms_error_deg'])} deg; "
+                  f"wall {s['bench_wall_s']:.0f} s; RMS error {', '.join(f'{x:.4g}' for x in err)}; "
                   f"SCHED_FIFO {rt.get('sched_fifo')}, mlock {rt.get('memory_locked')}, "
                   f"slack {rt.get('timer_slack_ns')} ns")
-    print("goals (issue 7): >= 99.9 % deadlines met; p99 round trip <= 300 us")
-    for law, mode, s in rows:
+    print("goals (issue 16): >= 99.9 % deadlines met; round trip p99 <= 300 us, p99.9 <= 1000 us; exit 0")
+    for tag, s in rows:
         if "error" in s:
+            print(f"  {tag}: FAILED ({s['error']})")
             continue
         t = s["timing"]
         met = 1 - t["deadline_miss_rate"]
-        p99 = t["round_trip_us"].get("p99", float("nan"))
-        print(f"  {law} {mode}: met {100 * met:.3f} % ({'ok' if met >= 0.999 else 'MISSED'}), "
-              f"p99 {p99:.0f} us ({'ok' if p99 <= 300 else 'MISSED'})")
+        rt = t["round_trip_us"]
+        p99, p999 = rt.get("p99", float("nan")), rt.get("p99.9", float("nan"))
+        print(f"  {tag}: met {100 * met:.3f} % ({'ok' if met >= 0.999 else 'MISSED'}), "
+              f"p99 {p99:.0f} us ({'ok' if p99 <= 300 else 'MISSED'}), "
+              f"p99.9 {p999:.0f} us ({'ok' if p999 <= 1000 else 'MISSED'}), exit {s['exit']} "
+              f"({'ok' if s['exit'] == 0 else 'MISSED'})")
     return 0
 
 

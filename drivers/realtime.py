@@ -143,6 +143,9 @@ class StallMeter:
         self.longest = 0.0
         self._prev: float | None = None
         self._asked = 0.0
+        self._intervals: list[tuple[float, float]] = []     # (t_before, t_after) of each stall
+
+    MAX_INTERVALS = 100_000
 
     def waiting(self, timeout: float) -> float:
         self._asked += max(0.0, float(timeout))
@@ -155,6 +158,8 @@ class StallMeter:
                 self.total += over
                 self.count += 1
                 self.longest = max(self.longest, over)
+                if len(self._intervals) < self.MAX_INTERVALS:
+                    self._intervals.append((self._prev, now))
         self._prev, self._asked = now, 0.0
 
     def mark(self) -> float:
@@ -162,6 +167,12 @@ class StallMeter:
 
     def age(self, now: float, t: float, mark: float) -> float:
         return (now - t) - (self.total - mark)
+
+    def intervals(self):
+        """(k, 2) array of [last tick before, first tick after] of each stall (monotonic s): the
+        stall lies inside; hil/timing.py counts the periods it covers apart from the rest."""
+        import numpy as np
+        return np.array(self._intervals, dtype=float).reshape(-1, 2)
 
     def summary(self) -> dict:
         return {"stalls": self.count, "stalled_s": self.total, "longest_s": self.longest,

@@ -201,7 +201,7 @@ def cmd_rig(args) -> int:
             out.mkdir(parents=True, exist_ok=True)
             import numpy as np
             np.savez(out / "rig_truth.npz", **core.truth())
-            np.savez(out / "rig_timing.npz", **timing.arrays(core.k))
+            np.savez(out / "rig_timing.npz", **timing.arrays(core.k), stall_intervals=core.stall.intervals())
             summ = core.summary()
             summ["ended"] = ("controller safe stop (its supervisor latched a fault)"
                              if core.controller_stopped and err is None else ended_text(err))
@@ -282,6 +282,7 @@ def cmd_control(args) -> int:
                             "injections": getattr(core, "injections", []),
                             "wall_s": time.monotonic() - wall0, "cpu_s": _cpu_s() - cpu0})
             res = core.results()
+            res["stall_intervals"] = core.sup.stall.intervals()     # this node's own stalls (hil/timing.py)
             write_results(out, res, summary)
             if len(res["t"]) and not args.no_plot:
                 title = f"{exp.name} / {exp.law} ({'DRY RUN, not applied' if dry else 'bus'}, {exp.run.pacing})"

@@ -65,19 +65,50 @@ def merge(rig: dict, ctrl: dict, period_s: float, skip_s: float = 0.1) -> dict:
     return {"series": series, "skip": skip, "n": n}
 
 
+def in_stall(rig: dict, ctrl: dict, period_s: float) -> np.ndarray:
+    """Per period: True where a stall measured by either node (drivers/realtime.py StallMeter:
+    the node was provably not running) overlaps [deadline, deadline + 2 T] of the period (its
+    own period and the one its command must arrive in). A miss there is the machine's, not the
+    loop's; it is still a miss and counted, only apart."""
+    dl = np.asarray(rig.get("deadline", []), dtype=float)
+    out = np.zeros(len(dl), dtype=bool)
+    parts = [np.asarray(d.get("stall_intervals", np.zeros((0, 2))), dtype=float).reshape(-1, 2)
+             for d in (rig, ctrl)]
+    iv = np.concatenate(parts) if parts else np.zeros((0, 2))
+    if not len(dl) or not len(iv):
+        return out
+    order = np.argsort(iv[:, 0])
+    a, b = iv[order, 0], np.maximum.accumulate(iv[order, 1])
+    # period k covers [dl_k, dl_k + 2T]; it overlaps a stall [a, b] iff a < dl_k + 2T and b > dl_k
+    j = np.searchsorted(a, dl + 2 * period_s, side="left") - 1     # last stall starting before the end
+    ok = j >= 0
+    out[ok] = b[j[ok]] > dl[ok]
+    return out
+
+
 def timing_summary(rig: dict, ctrl: dict, period_s: float, pacing: str) -> dict:
     m = merge(rig, ctrl, period_s)
     s, skip, n = m["series"], m["skip"], m["n"]
     missed = ~np.isfinite(rig["command_recv"][skip:])
     late = s["wake_late"][skip:] > 0.5 * period_s
+    stalled = in_stall(rig, ctrl, period_s)[skip:] if "deadline" in rig else np.zeros(len(missed), bool)
+    clean = ~stalled
     out = {"pacing": pacing, "periods": n, "skipped_start_periods": skip,
            "deadline_miss_rate": float(missed.mean()) if len(missed) else None,
            "deadline_misses": int(missed.sum()),
+           "stall_periods": int(stalled.sum()),
+           "deadline_misses_in_stalls": int((missed & stalled).sum()),
+           "deadline_misses_outside_stalls": int((missed & clean).sum()),
+           "deadline_miss_rate_outside_stalls": (float((missed & clean).sum() / clean.sum())
+                                                 if clean.sum() else None),
+           "round_trip_outside_stalls_us": stats_us(s["round_trip"][skip:][clean]),
            "late_period_starts": int(late.sum()),
            "rig_overruns": int(rig.get("overruns", 0)),
            "note": "us; percentiles over the periods after the first skipped_start_periods; a deadline "
                    "miss is a period whose command set was not complete at the rig before the next "
-                   "period began"}
+                   "period began; *_in_stalls / *_outside_stalls split the periods by whether a stall "
+                   "measured by either node (StallMeter) overlaps them (every miss is counted in "
+                   "deadline_misses either way)"}
     for key, val in s.items():
         out[f"{key}_us"] = stats_us(val[skip:])
     return out
