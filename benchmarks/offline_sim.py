@@ -1,52 +1,65 @@
-"""Offline simulation of the 20 s 2-link/4-motor experiment: speed and accuracy (issue 7).
+"""Offline simulation of the 20 s 2-link/4-motor experiment: speed and accuracy (issues 7, 16).
 
     python benchmarks/offline_sim.py [--law pid] [--duration 20] [--config tendon-2link-4motor]
+                                     [--processes pid,psfb] [--no-accuracy] [--reference]
 
-Speed: `hil.offline.run_offline` (the rig and controller cores, every frame encoded and
-decoded, RK4 with the rig's substeps) against the simulated time, split into plant,
-sensor frames and controller; the plant line also gives TendonPlant.step alone (the compiled
-RK4-period kernel, compiled or loaded before the timing starts; benchmarks/plant_step.py times
-it in isolation). Accuracy: the torques the rig applied in that run, held over each period,
-drive the same plant integrated by `solve_ivp` (DOP853, rtol 1e-11, atol 1e-13, restarted
-at every period boundary so the hold is exact) through the plant's right-hand-side kernel
-(TendonPlant.deriv); the RK4 trajectory is compared with it (largest |difference| of q and
-theta relative to their largest value, and of the tension in N). Goal (reported, not asserted):
->= 20x faster than real time within 0.1 %.
+Speed, three figures:
+  1. `hil.offline.run_offline` itself (the loop `hil sim` runs: rig and controller cores, every
+     frame encoded and decoded, RK4 with the rig's substeps), kernels compiled or loaded before
+     the timing starts: wall against simulated time.
+  2. The same period, taken apart with perf_counter around each part (the stamps cost ~0.3 us
+     a period): rig sensor frames, controller (decode, supervise, law, encode), rig command
+     frame + period (amplifier, truth row, RK4: rig.handle + rig.advance); the plant's RK4 period
+     alone (TendonPlant.step on a copy of the final state, timed apart after the run).
+  3. Whole processes with start-up (issue 16's count): `hil sim --duration 61` minus
+     `hil sim --duration 1`, --no-plot --quiet, for each law of --processes; goal <= 2 s (30x).
+`--reference`: figure 1 again in a child process with NUMBA_DISABLE_JIT=1 (every kernel the same
+function uncompiled: the interpreted path), over a shorter run, and the ratio.
+
+Accuracy: the torques the rig applied in that run, held over each period, drive the same plant
+integrated by `solve_ivp` (DOP853, rtol 1e-11, atol 1e-13, restarted at every period boundary
+so the hold is exact) through the plant's right-hand-side kernel (TendonPlant.deriv); the RK4
+trajectory is compared with it (largest |difference| of q and theta relative to their largest
+value, and of the tension in N). Goals (reported, never asserted): >= 50x real time within
+0.1 %; whole processes 61 s - 1 s <= 2 s.
 """
 from __future__ import annotations
 
 import argparse
+import os
+import resource
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
-from hil.config import load_experiment
-from hil.offline import make_cores, n_periods
-from models.jit import warm_up
-from virtual_rig.tendon_plant import TendonPlant
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hil.config import load_experiment  # noqa: E402
+from hil.offline import make_cores, n_periods, run_offline  # noqa: E402
+from models.jit import JIT_ENABLED, warm_up  # noqa: E402
+from virtual_rig.tendon_plant import TendonPlant  # noqa: E402
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="tendon-2link-4motor")
-    ap.add_argument("--law", default="pid")
-    ap.add_argument("--duration", type=float, default=20.0)
-    args = ap.parse_args()
-    exp = load_experiment(args.config).with_overrides(controller=args.law, duration=args.duration)
+def loop_wall(exp) -> tuple[float, float, object]:
+    """(wall s, CPU s of this process, rig) of one run_offline."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    rig, _ = run_offline(exp)
+    return time.perf_counter() - t0, time.process_time() - c0, rig
+
+
+def parts(exp) -> tuple[dict, object]:
     rig, ctrl = make_cores(exp)
     rig.handle(ctrl.enable_frame(True))
-    warm_up()
-    plant_step_s = [0.0]
-    plant_step = rig.plant.step
-
-    def timed_plant_step(tau, period_s):
-        t0 = time.perf_counter()
-        plant_step(tau, period_s)
-        plant_step_s[0] += time.perf_counter() - t0
-    rig.plant.step = timed_plant_step
-    parts = {"plant (RK4, rig.advance)": 0.0, "rig sensor frames": 0.0, "controller (decode, law, encode)": 0.0}
-    t_all = time.perf_counter()
+    ctrl.sup.armed()
+    rig.reserve(n_periods(exp))
+    out = {"rig sensor frames": 0.0, "controller (decode, law, encode)": 0.0,
+           "rig command + period (handle, advance)": 0.0}
+    names = list(out)
     for _ in range(n_periods(exp)):
         t0 = time.perf_counter()
         frames = rig.sensor_frames()
@@ -59,22 +72,107 @@ def main() -> int:
             rig.handle(r)
         rig.advance()
         t3 = time.perf_counter()
-        parts["rig sensor frames"] += t1 - t0
-        parts["controller (decode, law, encode)"] += t2 - t1
-        parts["plant (RK4, rig.advance)"] += t3 - t2
-    wall = time.perf_counter() - t_all
+        out[names[0]] += t1 - t0
+        out[names[1]] += t2 - t1
+        out[names[2]] += t3 - t2
+        if ctrl.sup.state == "SAFE_STOP":
+            break
+    return out, rig
+
+
+def plant_step_us(exp, x, tau, periods: int = 5000) -> float:
+    plant = TendonPlant(exp.rig_params())
+    plant.x = x
+    T = exp.run.period_s
+    ts = np.empty(periods)
+    for k in range(periods):
+        t0 = time.perf_counter()
+        plant.step(tau, T)
+        ts[k] = time.perf_counter() - t0
+    return 1e6 * float(np.median(ts))
+
+
+def whole_processes(config: str, law: str) -> tuple[float, float, float, float]:
+    """Wall and CPU (user + sys) of `hil sim --duration 61` and `--duration 1` (whole processes,
+    start-up included): (wall 61, wall 1, cpu 61, cpu 1). On a shared machine the CPU figure
+    is the steadier one."""
+    walls, cpus = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for dur in (61, 1):
+            cmd = [sys.executable, "-m", "hil", "sim", "--config", config, "--controller", law,
+                   "--duration", str(dur), "--out", str(Path(tmp) / f"d{dur}"), "--no-plot", "--quiet"]
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+            walls.append(time.perf_counter() - t0)
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpus.append(r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
+    return walls[0], walls[1], cpus[0], cpus[1]
+
+
+def reference(args) -> float | None:
+    """us per period of run_offline with every kernel interpreted (child process)."""
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    cmd = [sys.executable, __file__, "--config", args.config, "--law", args.law, "--duration",
+           str(args.reference_duration), "--processes", "", "--no-accuracy", "--loop-only"]
+    out = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True)
+    for line in out.stdout.splitlines():
+        if line.startswith("LOOP_US_PER_PERIOD"):
+            return float(line.split()[1])
+    print(out.stdout + out.stderr, file=sys.stderr)
+    return None
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="tendon-2link-4motor")
+    ap.add_argument("--law", default="pid")
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--processes", default="pid,psfb",
+                    help="laws for the whole-process 61 s - 1 s figure (empty: skip)")
+    ap.add_argument("--no-accuracy", action="store_true", help="skip the solve_ivp comparison")
+    ap.add_argument("--reference", action="store_true",
+                    help="also time the loop with NUMBA_DISABLE_JIT=1 (interpreted kernels)")
+    ap.add_argument("--reference-duration", type=float, default=0.5)
+    ap.add_argument("--loop-only", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    exp = load_experiment(args.config).with_overrides(controller=args.law, duration=args.duration)
+    warm_up()
+    N = n_periods(exp)
+    wall, cpu, rig = loop_wall(exp)
+    if args.loop_only:
+        print(f"LOOP_US_PER_PERIOD {1e6 * wall / N:.3f}")
+        return 0
     print(f"offline {exp.name} / {exp.law}, {exp.run.duration_s:g} s at {1 / exp.run.period_s:g} Hz, "
-          f"RK4 x {rig.p.substeps} per period")
-    print(f"  wall {wall:.2f} s: {exp.run.duration_s / wall:.2f}x real time (goal >= 20x)")
-    for k, v in parts.items():
-        print(f"    {k:<34} {v:7.2f} s  {1e6 * v / n_periods(exp):7.1f} us/period")
-        if k.startswith("plant"):
-            v = plant_step_s[0]
-            print(f"      {'of which TendonPlant.step (kernel)':<32} {v:7.2f} s  "
-                  f"{1e6 * v / n_periods(exp):7.1f} us/period")
+          f"RK4 x {rig.p.substeps} per period{'' if JIT_ENABLED else ' (NUMBA_DISABLE_JIT: interpreted)'}")
+    print(f"  run_offline: wall {wall:.2f} s = {1e6 * wall / N:.1f} us/period: "
+          f"{exp.run.duration_s / wall:.1f}x real time (goal >= 50x); CPU {cpu:.2f} s = "
+          f"{exp.run.duration_s / cpu:.1f}x")
+    split, rig2 = parts(exp)
+    split_total = sum(split.values())
+    print(f"  taken apart ({split_total:.2f} s with the stamps):")
+    for k, v in split.items():
+        print(f"    {k:<40} {v:7.2f} s  {1e6 * v / N:7.1f} us/period")
     truth = rig.truth()
     tau = truth["tau_applied"]
+    x_end = np.concatenate([truth["q"][-1], truth["qd"][-1], truth["theta"][-1], truth["theta_d"][-1]])
+    print(f"      {'of which the plant RK4 period alone':<38} {plant_step_us(exp, x_end, tau[-1]):7.1f} us "
+          f"(TendonPlant.step median, timed apart)")
+    if args.reference:
+        ref = reference(args)
+        if ref is not None:
+            print(f"  reference (NUMBA_DISABLE_JIT=1, {args.reference_duration:g} s run): {ref:.0f} us/period = "
+                  f"{1e3 / ref:.2f}x real time; compiled is {ref / (1e6 * wall / N):.0f}x faster")
+    for law in [s for s in args.processes.split(",") if s]:
+        w61, w1, c61, c1 = whole_processes(args.config, law)
+        d, dc = w61 - w1, c61 - c1
+        print(f"  whole processes, {law}: hil sim --duration 61 {w61:.2f} s, --duration 1 {w1:.2f} s: "
+              f"difference {d:.2f} s = {60 / d:.1f}x real time (goal <= 2 s, 30x): {'ok' if d <= 2 else 'MISSED'}; "
+              f"CPU {c61:.2f} - {c1:.2f} = {dc:.2f} s ({60 / dc:.1f}x)")
+    if args.no_accuracy:
+        return 0
     ref_plant = TendonPlant(exp.rig_params())
+    from scipy.integrate import solve_ivp
     x = ref_plant.initial_state()
     T = exp.run.period_s
     t_ref = time.perf_counter()
@@ -98,7 +196,7 @@ def main() -> int:
     print(f"    theta: max |diff| {np.max(np.abs(th_rk - th_ref)):.3e} rad = {100 * dth:.2e} % of max |theta|")
     print(f"    tension: max |diff| {df:.3e} N (of max {np.max(f_ref):.2f} N)")
     ok = max(dq, dth) <= 1e-3
-    print(f"  goal: >= 20x real time within 0.1 %: speed {'ok' if exp.run.duration_s / wall >= 20 else 'MISSED'}, "
+    print(f"  goal: >= 50x real time within 0.1 %: speed {'ok' if exp.run.duration_s / wall >= 50 else 'MISSED'}, "
           f"accuracy {'ok' if ok else 'MISSED'}")
     return 0
 
