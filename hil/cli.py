@@ -21,6 +21,7 @@ from pathlib import Path
 from hil.bus import (MULTICAST_BUS, BusError, LoopbackHub, describe, in_private_netns, open_bus,
                      private_netns_works, resolve_auto, vcan0_exists)
 from hil.config import PACINGS, load_experiment
+from hil.kernels import warm_experiment
 from models.validate import ConfigError
 
 
@@ -172,6 +173,7 @@ def cmd_rig(args) -> int:
     from hil.offline import n_periods
 
     exp = _experiment(args)
+    warm_experiment(exp)
     bus_cfg = _bus_cfg(args, exp)
     core = exp.make_rig_core()
     if args.inject:
@@ -215,6 +217,7 @@ def cmd_control(args) -> int:
     from hil.results import write_results
 
     exp = _experiment(args)
+    warm_experiment(exp)
     bus_cfg = _bus_cfg(args, exp)
     core = exp.make_controller_core()
     if args.inject:
@@ -403,6 +406,8 @@ def auto_transport(exp) -> tuple[dict | None, bool]:
 
 def cmd_run(args) -> int:
     out = Path(args.out)
+    # compile (or load) this experiment's kernels here once, so the two nodes only load the cache
+    warm_experiment(load_experiment(args.config).with_overrides(controller=args.controller))
     bus_cfg = _explicit_bus(args)
     if bus_cfg is None:
         exp = load_experiment(args.config)

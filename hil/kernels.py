@@ -29,3 +29,17 @@ def ensure_compiled(stream=sys.stderr, quiet: bool = False) -> dict:
         importlib.import_module(name)
     from models.jit import warm_up
     return warm_up(stream=stream, quiet=quiet)
+
+
+def warm_experiment(exp) -> None:
+    """Run a few lock-step periods of this very experiment offline (hil/offline.py, the same
+    cores and kernels as the bus) so that every kernel specialisation the node's loop calls
+    (argument layouts included) is compiled or loaded before its first real-time period: a
+    cache load in the first periods stalled a node by ~3 ms, longer than the 3-period sensor
+    timeout at 1 kHz. A failure here is not reported: the run proper meets it again and says so."""
+    from hil.offline import run_offline
+    try:
+        T = exp.run.period_s
+        run_offline(exp.with_overrides(duration=5 * T))
+    except Exception:  # noqa: BLE001 - an optimisation only (see the docstring)
+        pass
