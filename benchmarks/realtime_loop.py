@@ -98,7 +98,10 @@ def main() -> int:
             if "error" in s:
                 print(f"{tag}: run failed ({s['error']})")
                 continue
-            t = s.get("timing", {})
+            if "timing" not in s:
+                print(f"{tag}: exit {s['exit']} ({s.get('exit_reason', s.get('ended'))}); no timing record")
+                continue
+            t = s["timing"]
             rig = s.get("rig", {})
             cpu_rig = rig.get("cpu_s", float("nan")) / max(rig.get("wall_s", float("nan")), 1e-9)
             cpu_ctl = s.get("cpu_s", float("nan")) / max(s.get("wall_s", float("nan")), 1e-9)
@@ -120,8 +123,8 @@ def main() -> int:
                   f"slack {rt.get('timer_slack_ns')} ns")
     print("goals (issue 16): >= 99.9 % deadlines met; round trip p99 <= 300 us, p99.9 <= 1000 us; exit 0")
     for tag, s in rows:
-        if "error" in s:
-            print(f"  {tag}: FAILED ({s['error']})")
+        if "error" in s or "timing" not in s:
+            print(f"  {tag}: FAILED ({s.get('error') or s.get('exit_reason') or s.get('ended')})")
             continue
         t = s["timing"]
         met = 1 - t["deadline_miss_rate"]

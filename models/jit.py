@@ -9,8 +9,10 @@ Python function decorated with `@kernel`. The decorator is numba's `njit(cache=T
   derivatives: `hil analyze`, the identity tests) the kernel is written type-generic
   (`np.cos`, `np.exp` on scalars, comparisons on `.real`), and numba compiles one
   specialisation per argument type from the same source;
-* the machine code is cached beside the source (`__pycache__/*.nbi|*.nbc`), so only the
-  first process after a change compiles; `warm_up()` compiles (or loads) every registered
+* the machine code is cached on disk (`~/.cache/psfb-hil/numba/<source stamp>`, or under
+  $PSFB_KERNEL_CACHE), in a directory named by a hash of every project source, so only the
+  first process after any change compiles, and a cached kernel never outlives a change of a
+  kernel it calls in another file; `warm_up()` compiles (or loads) every registered
   kernel up front and says so in one line when it had to compile;
 * `NUMBA_DISABLE_JIT=1` (numba's own switch) turns every kernel into the very same Python
   function, uncompiled; `py(kernel)` gives that function explicitly (`.py_func`). There is
@@ -27,6 +29,56 @@ import numpy as np
 
 # numba's own "off" switch (NUMBA_DISABLE_JIT=1): decorators then return the function itself
 JIT_ENABLED = not numba.config.DISABLE_JIT
+
+PACKAGES = ("models", "controllers", "drivers", "virtual_rig", "hil")
+
+
+def source_stamp() -> str:
+    """A hash of the project's Python sources that define or call kernels (every file whose text
+    says `kernel`, and all of models/, whose constants kernels freeze at compile time).
+
+    numba keys a cached kernel on its own file only, but a kernel compiled here carries the
+    machine code of every kernel it calls, often from other files (a rig kernel calls the
+    plant's RK4): after an edit or a `git pull` such a cache would silently run the old
+    equations. So the whole cache lives in a directory named by this stamp: any change of any
+    source starts a fresh one."""
+    import hashlib
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for pkg in PACKAGES:
+        for f in sorted((root / pkg).rglob("*.py")):
+            text = f.read_bytes()
+            if pkg == "models" or b"kernel" in text:
+                h.update(str(f.relative_to(root)).encode())
+                h.update(text)
+    return h.hexdigest()[:16]
+
+
+def _cache_dir() -> str:
+    """$PSFB_KERNEL_CACHE (default ~/.cache/psfb-hil/numba) / <source stamp>; older stamps but the
+    three newest are removed."""
+    import os
+    import shutil
+    from pathlib import Path
+    base = Path(os.environ.get("PSFB_KERNEL_CACHE") or Path.home() / ".cache" / "psfb-hil" / "numba")
+    here = base / source_stamp()
+    try:
+        here.mkdir(parents=True, exist_ok=True)
+        old = sorted((d for d in base.iterdir() if d.is_dir() and d != here), key=lambda d: d.stat().st_mtime)
+        for d in old[:-3]:
+            shutil.rmtree(d, ignore_errors=True)
+        os.utime(here)
+    except OSError:
+        pass                      # unwritable: numba then says so once per kernel and compiles
+    return str(here)
+
+
+if JIT_ENABLED:
+    # read by numba when each @kernel is decorated (its cache locator), so it must be set here,
+    # before any kernel module is imported
+    numba.config.CACHE_DIR = _cache_dir()
+    CACHE_DIR = numba.config.CACHE_DIR
 
 _WARMUPS: list[tuple[str, Callable[[], None]]] = []
 
@@ -98,7 +150,7 @@ def warm_up(stream=sys.stderr, quiet: bool = False) -> dict:
     dt = time.perf_counter() - t0
     if compiled and not quiet:
         print(f"compiled {compiled} kernel specialisations in {dt:.1f} s "
-              f"(cached in __pycache__ for the next run)", file=stream, flush=True)
+              f"(cached in {numba.config.CACHE_DIR} for the next run)", file=stream, flush=True)
     return {"seconds": dt, "compiled": compiled, "families": len(_WARMUPS)}
 
 
