@@ -1,0 +1,60 @@
+"""Run a benchmark's measuring function again on another build of the project, in a child
+process, so that a speed-up is a ratio measured in one run of the benchmark:
+
+* `--reference`: this very tree with `NUMBA_DISABLE_JIT=1` (every kernel is then the same
+  Python function, uncompiled: the interpreted path that still exists);
+* `--baseline REV`: the project as it was at git revision REV (default: the last commit
+  before the compiled core, whose numeric core was interpreted numpy), checked out into a
+  temporary `git worktree` and imported from there.
+
+The measuring function must be importable as `benchmarks.<module>.<name>` in both trees or,
+for a baseline tree that lacks the module, be self-contained: it is sent to the child as the
+source of this tree's module file and run there with that tree first on sys.path.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BEFORE_COMPILED_CORE = "74ca12b"     # "Review: hil/faults.sensor_set_times ..." (interpreted core)
+
+_CHILD = r"""
+import json, sys, runpy
+root, module_file, func, args = sys.argv[1], sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
+sys.path.insert(0, root)
+ns = runpy.run_path(module_file, run_name="_bench_child")
+print("@@RESULT@@" + json.dumps(ns[func](*args)))
+"""
+
+
+def run_in(root: Path, module_file: Path, func: str, args: list, env_extra: dict | None = None) -> dict:
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    env.update(env_extra or {})
+    r = subprocess.run([sys.executable, "-c", _CHILD, str(root), str(module_file), func, json.dumps(args)],
+                       cwd=root, env=env, capture_output=True, text=True)
+    for line in r.stdout.splitlines():
+        if line.startswith("@@RESULT@@"):
+            return json.loads(line[len("@@RESULT@@"):])
+    raise RuntimeError(f"benchmark child in {root} failed (exit {r.returncode}): "
+                       f"{(r.stderr.strip().splitlines() or ['?'])[-1]}")
+
+
+def reference(module_file: Path, func: str, args: list) -> dict:
+    return run_in(ROOT, module_file, func, args, {"NUMBA_DISABLE_JIT": "1"})
+
+
+def baseline(rev: str, module_file: Path, func: str, args: list) -> dict:
+    tmp = Path(tempfile.mkdtemp(prefix="psfb-baseline-"))
+    tree = tmp / "tree"
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(tree), rev], check=True)
+    try:
+        return run_in(tree, module_file, func, args)
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], check=False)
+        subprocess.run(["rm", "-rf", str(tmp)], check=False)
