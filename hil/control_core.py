@@ -17,7 +17,7 @@ from drivers.frames import (A_BAD, A_COUNTER, A_OK, A_SLOT, FRAME_CLASSES, Frame
 from drivers.tendon_rig import (SensorAssembler, TendonRigCodec, command_codes_kernel, pack_channels,
                                 sensor_values)
 from hil.supervisor import FAULT_CODES, Limits, SupervisionSettings, Supervisor, all_finite, sup_frame, sup_measure
-from models.jit import kernel, register_warmup
+from models.jit import Pack, cube, kernel, mat, register_warmup, vec
 from models.signals import TendonMeasurement
 from models.trajectory import SineRamp, Trajectory, traj_rows
 
@@ -85,15 +85,21 @@ def tendon_set(st, chan, unw, wire_bits, fpar, rec, sat, r, n, m, measure, k, am
 
 
 @kernel
-def tendon_answer(tau_req, check, t, rec, r, n, apar, work, codes, clamp_counts, pack, chan, raw, msgs,
-                  counter, out, lay, glob, use_traj, tb, tt, power):
+def tendon_answer(tau_req, check, t, rec, r, n, fb, ft, ib, it, pack, counter, out, use_traj, tb, tt, power):
     """The period's answer into results row r: 1 (nothing done) if `check` and the law's torques
     are not all finite; else set-point codes and the torque the amplifier will produce
     (command_codes_kernel), the command frames packed into out (if `pack`: pack_channels'
     result, 0 = ok, is returned), t, q_d (the trajectory kernel on the Trajectory's pack, as the
-    laws evaluate it, if use_traj), e = q_d - q, tau_requested. work: m + n float scratch."""
+    laws evaluate it, if use_traj), e = q_d - q, tau_requested.
+
+    The arrays come as two packs (models/jit.Pack: one argument each instead of one per array):
+    floats (fb, ft) = [apar, m + n scratch], ints (ib, it) = [command chan, raw, message
+    indices, the DBC's lay and glob, set-point codes, clamp counts]."""
     if check and not all_finite(tau_req):
         return 1
+    apar, work = vec(fb, ft, 0), vec(fb, ft, 1)
+    chan, raw, msgs = mat(ib, it, 0), mat(ib, it, 1), vec(ib, it, 2)
+    lay, glob, codes, clamp_counts = cube(ib, it, 3), vec(ib, it, 4), vec(ib, it, 5), vec(ib, it, 6)
     m = tau_req.shape[0]
     row = rec[r]
     currents = work[:m]
@@ -357,7 +363,6 @@ class TendonControllerCore(ControllerCoreBase):
         super().__init__(law, codec, SensorAssembler(codec), period_s, supervisor, step_limits)
         n, m = codec.layout.n, codec.layout.m
         self.n, self.m = n, m
-        self.clamp_counts = np.zeros(m, dtype=np.int64)
         self._cap = 0
         # the results: one float row per answered set (REC_COLUMNS), saturation flags apart
         self._cols = {}
@@ -370,8 +375,14 @@ class TendonControllerCore(ControllerCoreBase):
         self._rec = np.zeros((0, c))
         self._sat = np.zeros((0, m), dtype=bool)
         self._tau_zero = np.zeros(m)
-        self._work = np.zeros(m + n)
-        self._codes = np.zeros(m, dtype=np.int64)
+        # tendon_answer's arrays as two packs; codes and clamp counts are views of the int one
+        fp = Pack([codec.apar, np.zeros(m + n)])
+        self._fb, self._ft = fp.buf, fp.tab
+        cdb = codec.frames.cdb
+        ip = Pack([codec.command_chan, np.zeros_like(codec.command_raw), codec.command_mi, cdb.lay, cdb.glob,
+                   np.zeros(m), np.zeros(m)], dtype=np.int64)
+        self._ib, self._it = ip.buf, ip.tab
+        self._codes, self.clamp_counts = ip.views[5], ip.views[6]
         self.sup.slack_timers(m)                  # the core passes sup._slack to tendon_set
         self._mcode = 0
         self._traj = None
@@ -441,9 +452,8 @@ class TendonControllerCore(ControllerCoreBase):
         if not ta:
             ta = self._no_traj
         # the torque the amplifier will really produce: the set-point code's current
-        res = tendon_answer(tau_req, check, t, self._rec, r, self.n, c.apar, self._work, self._codes,
-                            self.clamp_counts, self._pack, c.command_chan, c.command_raw, c.command_mi, counter,
-                            c.command_out, c.frames.cdb.lay, c.frames.cdb.glob, use_traj, *ta)
+        res = tendon_answer(tau_req, check, t, self._rec, r, self.n, self._fb, self._ft, self._ib, self._it,
+                            self._pack, counter, c.command_out, use_traj, *ta)
         if res == 1:
             self.sup.output_failed(tau_req, now, self.k)
             return None
@@ -506,10 +516,12 @@ def _warm_up() -> None:
     tendon_set(clf.st, codec.value_chan, asm.unw, codec.encoder.wire_bits, codec.fpar, rec, sat, 0, 2, 4, True, 0,
                True, sup.slack_timers(4), sup._lp)
     tr = Trajectory([SineRamp(0.5, 1.0, 1.0, 3), SineRamp(0.5, 1.5, 1.0, 3)])
+    fp = Pack([codec.apar, np.zeros(6)])
+    ip = Pack([codec.command_chan, codec.command_raw, codec.command_mi, codec.frames.cdb.lay, codec.frames.cdb.glob,
+               np.zeros(4), np.zeros(4)], dtype=np.int64)
     for check, use in ((True, True), (False, False)):
-        tendon_answer(np.zeros(4), check, 0.0, rec, 0, 2, codec.apar, np.zeros(6), np.zeros(4, dtype=np.int64),
-                      np.zeros(4, dtype=np.int64), True, codec.command_chan, codec.command_raw, codec.command_mi, 1,
-                      codec.command_out, codec.frames.cdb.lay, codec.frames.cdb.glob, use, tr.tb, tr.tt, tr.power)
+        tendon_answer(np.zeros(4), check, 0.0, rec, 0, 2, fp.buf, fp.tab, ip.buf, ip.tab, True, 1, codec.command_out,
+                      use, tr.tb, tr.tt, tr.power)
 
 
 register_warmup("controller core", _warm_up)
