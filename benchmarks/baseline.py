@@ -58,3 +58,21 @@ def baseline(rev: str, module_file: Path, func: str, args: list) -> dict:
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], check=False)
         subprocess.run(["rm", "-rf", str(tmp)], check=False)
+
+
+def columns(measure, module_file: Path, args_full: list, args_small: list, ref: bool, base) -> dict:
+    """{"compiled": measure(*args_full)} plus "uncompiled" (--reference) and "at REV"
+    (--baseline; "" means BEFORE_COMPILED_CORE) measured by children on args_small."""
+    cols = {"compiled": measure(*args_full)}
+    if ref:
+        cols["uncompiled"] = reference(module_file, measure.__name__, args_small)
+    if base is not None:
+        rev = base or BEFORE_COMPILED_CORE
+        cols[f"at {rev}"] = baseline(rev, module_file, measure.__name__, args_small)
+    return cols
+
+
+def add_switches(ap) -> None:
+    ap.add_argument("--reference", action="store_true", help="also the kernels uncompiled")
+    ap.add_argument("--baseline", nargs="?", const="", default=None, metavar="REV",
+                    help="also the project at git revision REV (default: before the compiled core)")

@@ -63,24 +63,18 @@ def measure(config: str, steps: int) -> dict:
     return out
 
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import baseline as bl  # noqa: E402 - benchmarks/ is not a package
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--config", default="tendon-2link-4motor")
-    ap.add_argument("--reference", action="store_true", help="also the kernels uncompiled")
-    ap.add_argument("--baseline", nargs="?", const="", default=None, metavar="REV",
-                    help="also the project at git revision REV (default: before the compiled core)")
+    bl.add_switches(ap)
     args = ap.parse_args(argv)
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import baseline as bl
-    me = Path(__file__).resolve()
-    cols = {"compiled": measure(args.config, args.steps)}
-    small = [args.config, max(300, args.steps // 10)]
-    if args.reference:
-        cols["uncompiled"] = bl.reference(me, "measure", small)
-    if args.baseline is not None:
-        rev = args.baseline or bl.BEFORE_COMPILED_CORE
-        cols[f"at {rev}"] = bl.baseline(rev, me, "measure", small)
+    cols = bl.columns(measure, Path(__file__).resolve(), [args.config, args.steps],
+                      [args.config, max(300, args.steps // 10)], args.reference, args.baseline)
     pid_med = cols["compiled"]["pid"][0]
     print(f"law step on {args.config} ({args.steps} steps compiled; us, median / p99)")
     print(f"{'law':14s} " + " ".join(f"{c:>20s}" for c in cols) + f" {'x PID':>6s}  ratios")

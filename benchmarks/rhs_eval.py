@@ -53,22 +53,17 @@ def measure(evals: int) -> dict:
     return out
 
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import baseline as bl  # noqa: E402 - benchmarks/ is not a package
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--evals", type=int, default=3000)
-    ap.add_argument("--reference", action="store_true", help="also the kernels uncompiled")
-    ap.add_argument("--baseline", nargs="?", const="", default=None, metavar="REV",
-                    help="also the project at git revision REV (default: before the compiled core)")
+    bl.add_switches(ap)
     args = ap.parse_args(argv)
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import baseline as bl
-    me = Path(__file__).resolve()
-    cols = {"compiled": measure(args.evals)}
-    if args.reference:
-        cols["uncompiled"] = bl.reference(me, "measure", [max(200, args.evals // 20)])
-    if args.baseline is not None:
-        rev = args.baseline or bl.BEFORE_COMPILED_CORE
-        cols[f"at {rev}"] = bl.baseline(rev, me, "measure", [max(200, args.evals // 10)])
+    cols = bl.columns(measure, Path(__file__).resolve(), [args.evals], [max(200, args.evals // 20)],
+                      args.reference, args.baseline)
     print(f"closed-loop right-hand side (plant + law), us per evaluation (median / p99)")
     head = f"{'config':32s} {'law':14s} {'states':>6s} " + " ".join(f"{c:>20s}" for c in cols)
     print(head + "  ratios")

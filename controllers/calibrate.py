@@ -31,10 +31,10 @@ from __future__ import annotations
 import numpy as np
 
 from controllers.base import register
-from controllers.pid import PID, pid_advance, pid_link_tension
-from models.jit import kernel, mat, vec
+from controllers.pid import PID, pid_advance, pid_tensions
+from models.jit import kernel, vec
 from models.signals import TendonCommand, TendonMeasurement
-from models.trajectory import SineRamp, Trajectory, traj_rows
+from models.trajectory import SineRamp, Trajectory
 from models.validate import ConfigError, as_float, as_vector
 
 
@@ -59,19 +59,11 @@ def calibrate_step(t, q, tension, saturated, z, integral, P, T, sc, trip, tb, tt
     """One period of the calibrate law (module docstring): PID hold tensions (pid_link_tension),
     the ramp with the tension guard (trip latched in `trip` = [t_trip, r at t_trip]), the floor
     along n_b, the limit, tau = R_a f; PID states advanced. P, T: the PID pack (PID._pack)."""
-    kp, kd, ki, jj, ra, nb = vec(P, T, 0), vec(P, T, 1), vec(P, T, 2), mat(P, T, 3), vec(P, T, 4), vec(P, T, 5)
-    pc = vec(P, T, 7)
-    wd, a, period_s = pc[0], pc[1], pc[2]
+    e, f = pid_tensions(t, q, z, integral, P, T, tb, tt, tpow, work)
+    ra, nb, pc = vec(P, T, 4), vec(P, T, 5), vec(P, T, 7)
+    a, period_s = pc[1], pc[2]
     low, fmax, floor, rate = sc[0], sc[2], sc[3], sc[7]
-    n, m = q.shape[0], jj.shape[0]
-    rows = work[:n].reshape((1, n))
-    traj_rows(t, 0, tb, tt, tpow, rows)
-    e = work[n:2 * n]
-    for j in range(n):
-        e[j] = rows[0, j] - q[j]
-    ed = work[2 * n:3 * n]
-    f = work[3 * n:3 * n + m]
-    pid_link_tension(e, z, integral, kp, kd, ki, wd, jj, ra, f, ed)
+    m = ra.shape[0]
     r = calibrate_ramp(t, sc)
     over = False
     for i in range(m):

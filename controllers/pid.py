@@ -50,28 +50,34 @@ def pid_advance(e, z, integral, a, period_s):
 
 
 @kernel
-def pid_step(t, q, z, integral, P, T, tb, tt, tpow, work, tau_out):
-    """One sampled PID period (5.7): e from the trajectory kernel, tensions, bias, torques
-    tau = R_a f into tau_out; states advanced in place. P, T: the law pack (PID._pack:
-    kp, kd, ki, J_j, R_a, n_b, bias, [w_d, a, T]); work: (>= 3n + 2m + 1) scratch."""
-    kp, kd, ki, jj, ra, nb, bias = (vec(P, T, 0), vec(P, T, 1), vec(P, T, 2), mat(P, T, 3), vec(P, T, 4),
-                                    vec(P, T, 5), vec(P, T, 6))
-    sc = vec(P, T, 7)
-    wd, a, period_s = sc[0], sc[1], sc[2]
+def pid_tensions(t, q, z, integral, P, T, tb, tt, tpow, work):
+    """e = q_d(t) - q (trajectory kernel) and the PID tensions of (5.7) (pid_link_tension), both
+    views of `work` (>= 3n + 2m + 1); P, T: the law pack (PID._pack: kp, kd, ki, J_j, R_a, n_b,
+    bias, [w_d, a, T]). Returns (e, f)."""
+    kp, kd, ki, jj, ra = vec(P, T, 0), vec(P, T, 1), vec(P, T, 2), mat(P, T, 3), vec(P, T, 4)
+    wd = vec(P, T, 7)[0]
     n, m = q.shape[0], jj.shape[0]
     rows = work[:n].reshape((1, n))
     traj_rows(t, 0, tb, tt, tpow, rows)
     e = work[n:2 * n]
     for j in range(n):
         e[j] = rows[0, j] - q[j]
-    ed = work[2 * n:3 * n]
     f = work[3 * n:3 * n + m]
-    s = work[3 * n + m:3 * n + 2 * m + 1]
-    pid_link_tension(e, z, integral, kp, kd, ki, wd, jj, ra, f, ed)
-    add_bias_into(bias, nb, f, s, tau_out)
+    pid_link_tension(e, z, integral, kp, kd, ki, wd, jj, ra, f, work[2 * n:3 * n])
+    return e, f
+
+
+@kernel
+def pid_step(t, q, z, integral, P, T, tb, tt, tpow, work, tau_out):
+    """One sampled PID period (5.7): pid_tensions, the bias along n_b, torques tau = R_a f into
+    tau_out; states advanced in place."""
+    e, f = pid_tensions(t, q, z, integral, P, T, tb, tt, tpow, work)
+    ra, nb, bias, sc = vec(P, T, 4), vec(P, T, 5), vec(P, T, 6), vec(P, T, 7)
+    n, m = q.shape[0], ra.shape[0]
+    add_bias_into(bias, nb, f, work[3 * n + m:3 * n + 2 * m + 1], tau_out)
     for i in range(m):
         tau_out[i] = ra[i] * tau_out[i]
-    pid_advance(e, z, integral, a, period_s)
+    pid_advance(e, z, integral, sc[1], sc[2])
 
 
 @register("pid")

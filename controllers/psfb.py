@@ -89,6 +89,17 @@ class AdaptiveLinkLaw(ContinuousLaw):
                              np.empty(2 * n + m, dtype=dt), np.empty(m + 1, dtype=dt), fd, f0)
         return fd, f0
 
+    def _fused(self, fn, t, xc, meas_or_arrays, *tail) -> None:
+        """Call a fused kernel of the law (controllers/psfb_kernels.py, psfb_sampled.py) with
+        the packed arguments they share: (t, x_c, q, theta, f, Y_d(0)^T e(0), law pack, link-model
+        code, signal pack, x_c' buffer, *tail, trajectory pack)."""
+        self._kernel_args()
+        pk, op, tr = self._pack, self._opack, self.traj
+        q, th, f = meas_or_arrays
+        fn(float(t), xc, np.asarray(q, dtype=float), np.asarray(th, dtype=float), np.asarray(f, dtype=float),
+           self.yd0e0, pk.buf, pk.tab, self.link.code, op.buf, op.tab, self._xdot, *tail,
+           tr.tb, tr.tt, tr.power)
+
     def phi_hat_r(self, e, yd, xs):
         return self.link.phi_hat_from(e, yd, xs["I1"], xs["I2"], self.yd0e0)
 
@@ -205,11 +216,8 @@ class PSFB(AdaptiveLinkLaw):
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
         if self.xc is None:
             self.reset(meas)
-        self._kernel_args()
-        pk, op, tr = self._pack, self._opack, self.traj
-        K.psfb_step(float(t), self.xc, np.asarray(meas.q, dtype=float), np.asarray(meas.theta, dtype=float),
-                    np.asarray(meas.tension, dtype=float), self.yd0e0, pk.buf, pk.tab, self.link.code,
-                    op.buf, op.tab, self._xdot, bool(self.reference), self.period_s, tr.tb, tr.tt, tr.power)
+        self._fused(K.psfb_step, t, self.xc, (meas.q, meas.theta, meas.tension), bool(self.reference),
+                    self.period_s)
         return TendonCommand(tau=self._outs[K.O_TAU].copy())
 
     # ------------------------------------------------------------------ ContinuousLaw
@@ -244,10 +252,7 @@ class PSFB(AdaptiveLinkLaw):
         return xdot
 
     def rhs_arrays(self, t, xc, q, qd, th, thd, f):
-        self._kernel_args()
-        pk, op, tr = self._pack, self._opack, self.traj
-        K.psfb_rhs(float(t), xc, q, th, f, self.yd0e0, pk.buf, pk.tab, self.link.code, op.buf, op.tab,
-                   self._xdot, bool(self.reference), tr.tb, tr.tt, tr.power)
+        self._fused(K.psfb_rhs, t, xc, (q, th, f), bool(self.reference))
         return self._outs[K.O_TAU], self._xdot
 
     def dynamics(self, t, xc, meas):

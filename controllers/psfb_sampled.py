@@ -243,12 +243,7 @@ class SampledPSFB(AdaptiveLinkLaw):
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
         if self.xc is None:
             self.reset(meas)
-        self._kernel_args()
-        pk, op, tr = self._pack, self._opack, self.traj
-        psfb_sampled_step(float(t), self.xc, np.asarray(meas.q, dtype=float),
-                          np.asarray(meas.theta, dtype=float), np.asarray(meas.tension, dtype=float),
-                          self.yd0e0, pk.buf, pk.tab, self.link.code, op.buf, op.tab, self._xdot,
-                          self.period_s, tr.tb, tr.tt, tr.power)
+        self._fused(psfb_sampled_step, t, self.xc, (meas.q, meas.theta, meas.tension), self.period_s)
         return TendonCommand(tau=self._outs[8].copy())
 
     # ------------------------------------------------------------------ ContinuousLaw
