@@ -39,26 +39,27 @@ def inject_law(core, specs: list[str]) -> None:
     from virtual_rig.injection import parse_specs
     faults = parse_specs(specs, LAW_KINDS)
     law = core.law
-    step = law.step
     core.injections = []
     for kind, t0, param in faults:
         if kind == "setpoint":
+            if not hasattr(law.traj, "shift_offset"):
+                raise ConfigError(f"injection setpoint: the {law.registry_name} law's trajectory has no "
+                                  f"link set-point to move (tendon rigs only)")
             # an operator's set-point beyond the link range: link 1's q_d jumps by PARAM rad
-            # (default 4) at T; the real link is driven out of its range
-            ev = law.traj.eval
+            # (default 4) at T; the real link is driven out of its range. The trajectory's own
+            # numbers move (the laws' kernels read them, not a Python eval)
             jump = 4.0 if param is None else param
+            inner = law.step
 
-            def shifted(t, order=2, _ev=ev, _t0=t0, _jump=jump):
-                out = _ev(t, order)
-                if t >= _t0:
-                    out = out.copy()
-                    out[0][0] += _jump
-                    if not core.injections:
-                        core.injections.append({"kind": "setpoint", "t_run_s": _t0,
-                                                "t_start_monotonic": time.monotonic()})
-                return out
-            law.traj.eval = shifted
+            def shifted_step(t, meas, _inner=inner, _t0=t0, _jump=jump):
+                if t >= _t0 and not core.injections:
+                    law.traj.shift_offset(0, _jump)
+                    core.injections.append({"kind": "setpoint", "t_run_s": _t0,
+                                            "t_start_monotonic": time.monotonic()})
+                return _inner(t, meas)
+            law.step = shifted_step
     faults = [f for f in faults if f[0] != "setpoint"]
+    step = law.step                          # the original, or the set-point wrapper above
 
     def wrapped(t, meas):
         for kind, t0, _ in faults:

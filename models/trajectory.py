@@ -136,6 +136,14 @@ class Trajectory:
         self.offset = f([lk.offset_rad for lk in self.links], dtype=float)
         pk = Pack([self.amp, self.omega, self.ramp_a, self.phase, self.offset, self.polys])
         self.tb, self.tt = pk.buf, pk.tab          # what the fused step kernels take (traj_rows)
+        # the attributes are views of the pack: eval() and the kernels read the same numbers
+        self.amp, self.omega, self.ramp_a, self.phase, self.offset, self.polys = pk.views
+
+    def shift_offset(self, link: int, delta_rad: float) -> None:
+        """Move link's q_d by delta_rad from now on (an operator's set-point change; hil/faults.py
+        injects one beyond the link range): the laws' kernels and eval() both see it."""
+        self.offset[link] += delta_rad
+        self._last = None
 
     def params(self) -> tuple:
         """The kernel's trajectory arguments (what a law's fused step kernel takes)."""
