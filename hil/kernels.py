@@ -32,14 +32,45 @@ def ensure_compiled(stream=sys.stderr, quiet: bool = False) -> dict:
 
 
 def warm_experiment(exp) -> None:
-    """Run a few lock-step periods of this very experiment offline (hil/offline.py, the same
-    cores and kernels as the bus) so that every kernel specialisation the node's loop calls
-    (argument layouts included) is compiled or loaded before its first real-time period: a
-    cache load in the first periods stalled a node by ~3 ms, longer than the 3-period sensor
-    timeout at 1 kHz. A failure here is not reported: the run proper meets it again and says so."""
-    from hil.offline import run_offline
+    """Run this very experiment for a few periods before a node's real-time loop, so that
+    every kernel specialisation the loop calls (argument layouts included) is compiled or
+    loaded beforehand: a cache load in the first periods stalled the rig ~3 ms each, longer
+    than the 3-period sensor timeout at 1 kHz. Two passes: five lock-step periods offline
+    (hil/offline.py, the cores the bus uses), then five of the real-time order on fresh cores:
+    the rig on a clock with integrate/close_period and its watchdog, status and enable frames
+    both ways, the controller's timeouts. A failure here is not reported: the run proper meets
+    it again and says so."""
+    import time
+
+    from hil.offline import make_cores, run_offline
+    T = exp.run.period_s
+    short = exp.with_overrides(duration=5 * T)
     try:
-        T = exp.run.period_s
-        run_offline(exp.with_overrides(duration=5 * T))
+        run_offline(short)
     except Exception:  # noqa: BLE001 - an optimisation only (see the docstring)
+        return
+    try:
+        rig, ctrl = make_cores(short)
+        rig.clock = time.monotonic
+        rig.reserve(8)
+        for msg in (ctrl.enable_frame(True), ctrl.status_frame("READY")):
+            rig.handle(msg)
+        ctrl.handle(rig.status_frame("WAITING"), time.monotonic())
+        ctrl.sup.armed()
+        for _ in range(5):
+            for frame in rig.sensor_frames():
+                for reply in ctrl.handle(frame, time.monotonic()):
+                    rig.handle(reply)
+            ctrl.handle(rig.status_frame("RUNNING"), time.monotonic())
+            rig.handle(ctrl.status_frame("RUNNING"))
+            rig.handle(ctrl.enable_frame(True))
+            rig.integrate()
+            rig.watchdog_due()
+            rig.close_period()
+            now = time.monotonic()
+            ctrl.sup.poll(now)
+            ctrl.sup.check_timeouts(now, ctrl.k, trip=False)
+        rig.handle(ctrl.status_frame("SAFE_STOP"))
+        ctrl.handle(rig.status_frame("DONE"), time.monotonic())
+    except Exception:  # noqa: BLE001 - as above
         pass
