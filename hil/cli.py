@@ -343,6 +343,7 @@ def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=Non
             for p in procs.values():
                 p.wait(timeout=10)
             if failed == ("control", 5) and (out / "summary.json").exists():
+                _merge_node_outputs(exp, out, bus_cfg, plots)     # rig side and timing up to the fault
                 raise FaultStop(f"controller stopped on a fault: {load_summary(out).get('ended')}; "
                                 f"results in {out}")
             raise BusError(f"{failed[0]} process exited with code {failed[1]}; partial results in {out}")
@@ -356,6 +357,13 @@ def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=Non
                 p.wait()
         if hub is not None:
             hub.stop()
+    return _merge_node_outputs(exp, out, bus_cfg, plots)
+
+
+def _merge_node_outputs(exp, out: Path, bus_cfg: dict, plots: bool) -> dict:
+    """summary.json of a two-process run: the controller's, with the rig's (rig.json) and the
+    merged timing record (hil/timing.py) added; also after a fault stop (up to the fault)."""
+    from hil.results import load_summary
     summary = load_summary(out)
     rig_json = out / "rig.json"
     if rig_json.exists():
