@@ -28,7 +28,7 @@ from controllers.continuous import ContinuousLaw
 from hil.config import Experiment
 from models.signals import TendonMeasurement
 from models.validate import ConfigError, as_float, no_extra_keys
-from virtual_rig.tendon_plant import TendonPlant
+from virtual_rig.tendon_plant import TendonPlant, tendon_rhs_k, tendon_tension_k
 
 METHODS = ("LSODA", "Radau", "BDF", "RK45", "DOP853")
 
@@ -79,6 +79,8 @@ class ClosedLoop:
         self.progress = progress          # callable(t, nfev), see report_every
         self.report_every = 0.5
         self._next_report = 0.5
+        self._par, self._code = plant.par, plant.model_code
+        self._f, self._f2, self._ld = np.zeros(plant.m), np.zeros(plant.m), np.zeros(plant.m)
 
     def initial(self, t0: float = 0.0) -> np.ndarray:
         xp = self.plant.initial_state()
@@ -96,10 +98,11 @@ class ClosedLoop:
         npl, n, m = self.np, self.plant.n, self.plant.m
         z = np.ascontiguousarray(z, dtype=float)     # solvers pass column views: one kernel layout
         xp = z[:npl]
-        f = self.plant.tension(xp)
+        f, ld = self._f, self._ld
+        tendon_tension_k(xp, n, m, self._par, f, ld)   # the plant's kernels, no wrappers
         u, xcd = self.law.rhs_arrays(t, z[npl:], xp[:n], xp[n:2 * n], xp[2 * n:2 * n + m], xp[2 * n + m:], f)
         out = np.empty(z.shape[0])
-        out[:npl] = self.plant.deriv(xp, u)
+        tendon_rhs_k(xp, np.ascontiguousarray(u, dtype=float), self._code, self._par, self._f2, ld, out[:npl])
         out[npl:] = xcd
         return out
 
