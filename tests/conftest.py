@@ -17,3 +17,11 @@ def changed_gains(exp, law: str, change: dict) -> dict:
         else:
             g[k] = v
     return g
+
+
+def pytest_sessionstart(session):
+    """Compile (or load) every numeric kernel once, here, before any test starts a `hil`
+    process: after a source change the first process would otherwise compile for a minute
+    and print its one "compiling" line into a test that reads stderr (models/jit.py)."""
+    from hil.kernels import ensure_compiled
+    ensure_compiled()
