@@ -446,8 +446,6 @@ class TendonControllerCore(ControllerCoreBase):
             self._traj = traj
             self._traj_args = (traj.tb, traj.tt, traj.power) if isinstance(traj, Trajectory) else ()
         ta = self._traj_args
-        if ta and "eval" in traj.__dict__:
-            ta = ()          # eval wrapped on the instance (hil/faults.py setpoint): record what it returns
         use_traj = bool(ta)
         if not ta:
             ta = self._no_traj
