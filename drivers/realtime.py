@@ -9,6 +9,13 @@ one line per refusal what it did not get (the loop still runs):
 - CPU affinity to `cpu` (optional);
 - locked memory, `mlockall(MCL_CURRENT | MCL_FUTURE)` (needs `ulimit -l` or CAP_IPC_LOCK;
   no page fault in the loop);
+- a PM QoS CPU latency request, `cpu_dma_latency_us` (default 0) written to
+  /dev/cpu_dma_latency and held open for the life of the process (the kernel drops the
+  request when the file is closed), as cyclictest does: idle CPUs stay in their polling
+  idle state instead of halting. On a KVM guest a halted vCPU takes 0.1-2 ms to come back
+  for a frame or a timer (measured on this project's 2-vCPU machines: a 1 ms SCHED_FIFO
+  sleep woke p99 2.1 ms late without the request, 0.09 ms with it; docs/realtime.md). Needs
+  root (the file is mode 0600); an idle CPU then spins instead of sleeping;
 - after warm-up, `gc.freeze()` (every object made so far moves to a generation the
   collector never scans) and the collection thresholds raised, so a collection cannot
   land in a period because of start-up garbage; the loops make no reference cycles.
@@ -27,6 +34,7 @@ from __future__ import annotations
 import ctypes
 import gc
 import os
+import struct
 import time
 
 PR_SET_TIMERSLACK = 29
@@ -40,13 +48,50 @@ def _libc():
         return None
 
 
+_pm_qos_fd: int | None = None      # /dev/cpu_dma_latency, open while the request holds
+
+
+def hold_cpu_latency(us: int, path: str = "/dev/cpu_dma_latency") -> str | None:
+    """Ask for CPU wake-up latency <= `us` for as long as this process lives (or until
+    release_cpu_latency()). None when held, else why not (one line)."""
+    global _pm_qos_fd
+    try:
+        fd = os.open(path, os.O_WRONLY)
+    except OSError as exc:
+        return f"{path}: {exc.strerror}"
+    try:
+        if os.write(fd, struct.pack("i", int(us))) != 4:
+            raise OSError(0, "short write")
+    except OSError as exc:
+        os.close(fd)
+        return f"{path}: {exc.strerror}"
+    if _pm_qos_fd is not None:
+        os.close(_pm_qos_fd)                   # the newer request replaces the older
+    _pm_qos_fd = fd
+    return None
+
+
+def release_cpu_latency() -> None:
+    global _pm_qos_fd
+    if _pm_qos_fd is not None:
+        os.close(_pm_qos_fd)
+        _pm_qos_fd = None
+
+
 def setup_realtime(rt, who: str, warn) -> dict:
     """Apply what `rt` (hil.config.RealtimeSettings) asks for; returns what was obtained
     (for summary.json)."""
     got = {"mode": rt.mode, "sched_fifo": False, "priority": 0, "cpu": None, "memory_locked": False,
-           "timer_slack_ns": None}
+           "timer_slack_ns": None, "cpu_dma_latency_us": None}
     if rt.mode == "plain":
         return got
+    if rt.cpu_dma_latency_us is not None:
+        why = hold_cpu_latency(rt.cpu_dma_latency_us)
+        if why is None:
+            got["cpu_dma_latency_us"] = rt.cpu_dma_latency_us
+        else:
+            warn(f"{who}: CPU wake-up latency not held at {rt.cpu_dma_latency_us} us ({why}); "
+                 f"an idle CPU may take ms to wake for a frame")
     libc = _libc()
     if libc is not None and hasattr(libc, "prctl"):
         if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(rt.timer_slack_ns), 0, 0, 0) == 0:

@@ -82,6 +82,10 @@ class RealtimeSettings:
     timer_slack_ns: int = 1000
     spin_s: float = 200e-6         # spin this long before each deadline
     gc_freeze: bool = True
+    # PM QoS CPU wake-up latency held for the run (/dev/cpu_dma_latency, as cyclictest does):
+    # 0 keeps idle CPUs in their polling state, so a frame or timer wakes a node in us, not in
+    # the 0.1-2 ms a halted vCPU takes to come back (measured: docs/realtime.md); None: not asked
+    cpu_dma_latency_us: int | None = 0
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "run.realtime") -> "RealtimeSettings":
@@ -104,6 +108,9 @@ class RealtimeSettings:
                 setattr(out, key, d[key])
         if "timer_slack_ns" in d:
             out.timer_slack_ns = int(as_float(d["timer_slack_ns"], f"{where}.timer_slack_ns", positive=True))
+        if "cpu_dma_latency_us" in d:
+            v = d["cpu_dma_latency_us"]
+            out.cpu_dma_latency_us = None if v is None else int(as_float(v, f"{where}.cpu_dma_latency_us", nonneg=True))
         if "spin_s" in d:
             out.spin_s = as_float(d["spin_s"], f"{where}.spin_s", nonneg=True)
             if out.spin_s > 0.01:

@@ -3,6 +3,7 @@ real-time request gives one line and the node still runs, the waits honour their
 and read what arrived, the timing record of a real-time run lands in summary.json and
 timing.png, and the merge of the two nodes' stamps computes what it says."""
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -58,8 +59,35 @@ def test_refused_realtime_request_is_one_line_and_the_process_goes_on():
     got = json.loads(r.stdout)
     assert got["sched_fifo"] is False and got["mode"] == "tuned"
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("rig: no SCHED_FIFO priority 60") and "chrt -f 60" in lines[0]
+    fifo = [ln for ln in lines if ln.startswith("rig: no SCHED_FIFO priority 60")]
+    assert len(fifo) == 1 and "chrt -f 60" in fifo[0]
+    # /dev/cpu_dma_latency (root's, 0600) is granted where the namespace maps root to root,
+    # refused elsewhere: either way held, or one line for it
+    qos = [ln for ln in lines if "CPU wake-up latency not held at 0 us" in ln]
+    assert (got["cpu_dma_latency_us"] == 0) != (len(qos) == 1)
+    assert len(lines) == 1 + len(qos), lines
     assert got["timer_slack_ns"] == 1000                  # prctl needs no privilege
+
+
+def test_cpu_latency_request_is_held_and_released():
+    """The PM QoS request: held while its file is open (the kernel's value reads back as
+    the strictest request), released on close; a missing device is one line, not a raise."""
+    import struct
+    from drivers import realtime
+    assert realtime.hold_cpu_latency(0, path="/nonexistent/cpu_dma_latency").startswith(
+        "/nonexistent/cpu_dma_latency: No such file")
+    if not os.access("/dev/cpu_dma_latency", os.R_OK | os.W_OK):
+        pytest.skip("/dev/cpu_dma_latency needs root")
+    def current():
+        with open("/dev/cpu_dma_latency", "rb") as f:
+            return struct.unpack("i", f.read(4))[0]
+    before = current()
+    assert realtime.hold_cpu_latency(7) is None
+    try:
+        assert current() == min(before, 7)
+    finally:
+        realtime.release_cpu_latency()
+    assert realtime._pm_qos_fd is None and current() == before
 
 
 def test_plain_mode_asks_for_nothing():

@@ -219,6 +219,48 @@ def test_rig_watchdog_leaves_out_the_rigs_own_stall():
     assert core.summary()["own_stalls"]["stalls"] == 1
 
 
+def test_rig_applies_an_answer_one_period_late_and_drops_older_ones():
+    """Real-time order: the answer to period k-1's sensors arriving in period k is the newest
+    command and is applied from the next boundary (counted late_command, the period still
+    missed); an answer two periods old is stale and never applied."""
+    exp = load_experiment("tendon-2link-4motor")
+    rig, ctrl = exp.make_rig_core(), exp.make_controller_core()
+    t = [10.0]
+    rig.clock = lambda: t[0]
+    rig.handle(ctrl.enable_frame(True))
+    ctrl.sup.armed()
+
+    def answers():                         # the controller's answer to this period's sensors
+        return [r for f in rig.sensor_frames() for r in ctrl.handle(f)]
+
+    def boundary():
+        rig.integrate()
+        t[0] += 0.001
+        rig.close_period()
+
+    first = answers()
+    for r in first:
+        rig.handle(r)
+    boundary()                              # period 0 answered in time: applied from t_1
+    on_time = rig.applied.copy()
+    assert rig.missed == 0 and np.any(on_time != 0)
+    late = answers()                        # period 1's answer ...
+    boundary()                              # ... misses t_2: period 1 held period 0's command
+    assert np.array_equal(rig.applied, on_time) and rig.missed == 1
+    for r in late:
+        assert not rig.handle(r)            # arrives in period 2: not period 2's own answer
+    assert rig.counts["late_command"] == 1 and rig.counts["stale_command"] == 0
+    boundary()                              # no answer in period 2: the late one goes out at t_3
+    late_codes = rig.latest.copy()
+    assert np.array_equal(rig.applied, late_codes) and rig.missed == 2 and not np.array_equal(late_codes, on_time)
+    old = answers()                         # period 3's answer, delivered two periods later
+    boundary()
+    boundary()
+    for r in old:
+        assert not rig.handle(r)
+    assert rig.counts["stale_command"] == 1 and np.array_equal(rig.latest, late_codes)
+
+
 def test_slack_needs_its_duration_and_high_tension_trips_at_once():
     s = Supervisor(SupervisionSettings(), Limits(slack_s=0.03), 0.01, {}, timeouts_active=False)
     for k in range(2):

@@ -73,7 +73,7 @@ class RigCoreBase:
         self.watchdog_trips = 0
         self.missed_command_periods = 0
         self._cmd_counter: int | None = None
-        self.counts = {"ok": 0, "crc": 0, "dlc": 0, "unknown_id": 0, "stale_command": 0}
+        self.counts = {"ok": 0, "crc": 0, "dlc": 0, "unknown_id": 0, "stale_command": 0, "late_command": 0}
         self.controller_state: int | None = None
         self.transport = new_transport_counts()                         # filled by the bus node
         self.enable_seen = False
@@ -179,6 +179,16 @@ class RigCoreBase:
             self.last_command_t = self.clock()
             self._last_command_mark = self.stall.mark()
         if counter != (self.k & 0xF):
+            if self.clock is not None and counter == ((self.k - 1) & 0xF) and not self.got_command:
+                # real time: the answer to the previous period's sensors, come after its
+                # boundary. It is still the newest command there is: applied from the next
+                # boundary (delay 2 for that period) unless this period's own answer comes
+                # first; discarding it would hold an older one, and a run of late answers
+                # would then leave the loop open (measured: docs/safety.md). The period
+                # still counts as missed.
+                gather_codes(self.classifier.last_values, self._cmd_rows, self._cmd_cols, self.latest)
+                self.counts["late_command"] += 1
+                return False
             self.counts["stale_command"] += 1
             return False
         gather_codes(self.classifier.last_values, self._cmd_rows, self._cmd_cols, self.latest)
