@@ -238,22 +238,22 @@ def test_rig_applies_an_answer_one_period_late_and_drops_older_ones():
         t[0] += 0.001
         rig.close_period()
 
-    first = answers()
-    for r in first:
-        rig.handle(r)
-    boundary()                              # period 0 answered in time: applied from t_1
+    for _ in range(200):                    # 0.2 s answered in time: the commands move
+        for r in answers():
+            rig.handle(r)
+        boundary()
     on_time = rig.applied.copy()
     assert rig.missed == 0 and np.any(on_time != 0)
-    late = answers()                        # period 1's answer ...
-    boundary()                              # ... misses t_2: period 1 held period 0's command
+    late = answers()                        # period k's answer ...
+    boundary()                              # ... misses t_k+1: period k held k-1's command
     assert np.array_equal(rig.applied, on_time) and rig.missed == 1
     for r in late:
-        assert not rig.handle(r)            # arrives in period 2: not period 2's own answer
+        assert not rig.handle(r)            # arrives in period k+1: not its own answer
     assert rig.counts["late_command"] == 1 and rig.counts["stale_command"] == 0
-    boundary()                              # no answer in period 2: the late one goes out at t_3
+    boundary()                              # no answer in k+1: the late one goes out at t_k+2
     late_codes = rig.latest.copy()
     assert np.array_equal(rig.applied, late_codes) and rig.missed == 2 and not np.array_equal(late_codes, on_time)
-    old = answers()                         # period 3's answer, delivered two periods later
+    old = answers()                         # period k+2's answer, delivered two periods later
     boundary()
     boundary()
     for r in old:
