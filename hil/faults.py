@@ -352,7 +352,7 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
             # wait for the run to be in its stride: both logs flushed once, i.e. the rig is
             # sending and the controller is answering (the rig's log alone can fill while it
             # waits for a controller still starting). A start-up can take tens of seconds on
-            # a loaded machine (the first attempt after a compile loads every kernel from
+            # a loaded machine (the first attempt after a compile loads all compiled code from
             # disk); if the run never gets going, nothing is injected and the attempt is
             # reported as such (a miss, never a detection)
             while True:
@@ -542,7 +542,12 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
     # then left out of the window (the rig logs what it sends only: the other direction is
     # the rig's command accounting, missed_command_periods in rig.json)
     t_ref = next((x for x in (t_start, t0, sup.get("fault_t_monotonic"), t_end) if x is not None), None)
-    t_ref_wall = t_action_wall if t_action_wall is not None else wall_of(t_ref)   # (the run's end if it ended first)
+    if row["premature"] and sup.get("fault_t_monotonic") is not None and t_ref is not None:
+        # the controller latched another fault first and went to its safe stop: its log must
+        # hold the rig's frames up to that latch, not those the rig sent after it stopped
+        # reading (a kill of a controller already gone counted them as lost)
+        t_ref = min(t_ref, sup["fault_t_monotonic"])
+    t_ref_wall = t_action_wall if (t_action_wall is not None and t_ref == t_start) else wall_of(t_ref)   # (the run's end if it ended first)
     lost = checked = None
     if t_ref_wall is not None:
         lost, checked = frames_lost(d / "rig_frames.log", d / "frames.log", t_ref_wall,
