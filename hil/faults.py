@@ -34,7 +34,9 @@ A miss (over, premature, undetected) is *explained* only by a measured stall (St
 drivers/realtime.py, both nodes: every interval a node ran later than its waits asked by more
 than 0.5 ms): an over-bound attempt when one node's lateness inside [fault, safe state] is at
 least the excess over the bound; a premature timing fault when one node's lateness in the
-timeout window before it is at least the timeout minus one period. Explained or not, a miss
+timeout window before it is at least the timeout minus one period (a rig watchdog trip known
+only from the controller's relay, the rig killed with its record, is looked for one RIG_Status
+cycle further back: the relay comes up to that much later). Explained or not, a miss
 is reported and never dropped. The suite passes (exit 0) only if every scenario has >= 95 %
 of its attempts met, every miss is explained, and no attempt lost a frame.
 
@@ -564,9 +566,16 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
         trips = [x for x in rig.get("watchdog_trip_times_monotonic") or [] if x is not None]
         if trips and (sup.get("fault") == "rig_watchdog" or t_f is None or min(trips) <= t_f):
             t_f, silence = min(trips), prof.watchdog_s
+            win = (t_f - silence - T, t_f)
+        elif sup.get("fault") == "rig_watchdog" and t_f is not None:
+            # the rig's own trip time is gone with it (killed before writing rig.json): the
+            # controller relays the trip from RIG_Status, sent once per status cycle, so the
+            # trip came up to one cycle before the relay
+            silence = prof.watchdog_s
+            win = (t_f - prof.status_s - silence - T, t_f)
         else:
             t_f, silence = (t_f if t_f is not None else t_start), prof.timeout_s
-        win = (None if t_f is None else t_f - silence - T, t_f)
+            win = (None if t_f is None else t_f - silence - T, t_f)
         need = max(silence - T, T)
     else:
         win = (t0, t_safe if t_safe is not None else t_end)
