@@ -400,7 +400,11 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
     row = evaluate(sc, d, prof, t_action, t_action_wall, t_end, ctrl.returncode, rig.returncode)
     row["harness"] = {"t_action_monotonic": t_action, "t_action_wall": t_action_wall, "t_end_monotonic": t_end}
     row["sync_before_s"] = sync_s
-    if no_run:
+    if no_run and row.get("outcome") == "premature" and row.get("explained_by_stall") and "ended before" in no_run:
+        # a node latched a timeout inside a measured stall before the run was in its stride:
+        # a premature attempt like any other, explained the same way
+        row["premature"] = f"{row['premature']} ({no_run})"
+    elif no_run:
         row.update({"outcome": "no-run", "premature": no_run, "detected": False, "within_bound": False,
                     "explained_by_stall": False})
     return row
