@@ -142,8 +142,10 @@ def main() -> int:
     print(f"exit {p.returncode}; wall {wall:.0f} s; controller ended: {s.get('ended')}; rig ended: {rig.get('ended')}")
     print("frames lost: " + ", ".join(f"{k} {v}" for k, v in lost.items())
           + ("  (all 0: ok)" if all(v == 0 for v in lost.values()) else "  (NOT 0)"))
-    print(f"late commands (arrived after their period ended; the rig held the last one): "
-          f"{rig.get('missed_command_periods')}")
+    frames = rig.get("frames") or {}
+    print(f"periods without their own command: {rig.get('missed_command_periods')} (answers one period "
+          f"late, applied from the next boundary: {frames.get('late_command')}; older, dropped: "
+          f"{frames.get('stale_command')})")
     if t:
         print(f"deadline misses: {t['deadline_misses']} of {t['periods'] - t['skipped_start_periods']} "
               f"({100 * t['deadline_miss_rate']:.3f} %; {t.get('deadline_misses_in_stalls')} inside measured stalls, "
