@@ -416,7 +416,8 @@ def test_fault_suite_at_1khz_every_attempt_counts(tmp_path):
     assert not unexplained, [(a["scenario"], a["attempt"], a["outcome"], a["time_to_safe_s"], a["premature"],
                               a["late_in_window_s"]) for a in unexplained]
     for a in attempts:
-        assert a["frames_checked"] > 50, (a["scenario"], a["attempt"])
+        # a premature attempt is checked up to its own latch, which can come a few periods in
+        assert a["frames_checked"] > 50 or a["outcome"] == "premature", (a["scenario"], a["attempt"])
         assert a["frames_lost"] == 0 or a["longest_late_s"] >= 0.05, (a["scenario"], a["attempt"], a["frames_lost"],
                                                                        a["longest_late_s"])
         if a["bad_frame"] and a["outcome"] == "met":
