@@ -13,8 +13,9 @@ one line per refusal what it did not get (the loop still runs):
   /dev/cpu_dma_latency and held open for the life of the process (the kernel drops the
   request when the file is closed), as cyclictest does: idle CPUs stay in their polling
   idle state instead of halting. On a KVM guest a halted vCPU takes 0.1-2 ms to come back
-  for a frame or a timer (measured on this project's 2-vCPU machines: a 1 ms SCHED_FIFO
-  sleep woke p99 2.1 ms late without the request, 0.09 ms with it; docs/realtime.md). Needs
+  for a frame or a timer (measured on this project's 2-vCPU machines by
+  benchmarks/wakeup_latency.py: a 1 ms SCHED_FIFO sleep woke p99 2.37 ms late without the
+  request, 0.065 ms with it; docs/safety.md §5b). Needs
   root (the file is mode 0600); an idle CPU then spins instead of sleeping;
 - after warm-up, `gc.freeze()` (every object made so far moves to a generation the
   collector never scans) and the collection thresholds raised, so a collection cannot

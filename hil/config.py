@@ -84,7 +84,7 @@ class RealtimeSettings:
     gc_freeze: bool = True
     # PM QoS CPU wake-up latency held for the run (/dev/cpu_dma_latency, as cyclictest does):
     # 0 keeps idle CPUs in their polling state, so a frame or timer wakes a node in us, not in
-    # the 0.1-2 ms a halted vCPU takes to come back (measured: docs/realtime.md); None: not asked
+    # the 0.1-2 ms a halted vCPU takes to come back (measured: docs/safety.md 5b); None: not asked
     cpu_dma_latency_us: int | None = 0
 
     @classmethod

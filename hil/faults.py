@@ -348,7 +348,7 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
     rig, fr = _spawn(rig_args, d / "rig.out")
     t_action = t_action_wall = None
     started = time.monotonic()
-    no_run = None
+    no_run, ended_early = None, False
     try:
         if sc.action:
             # wait for the run to be in its stride: both logs flushed once, i.e. the rig is
@@ -359,7 +359,7 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
             # reported as such (a miss, never a detection)
             while True:
                 if rig.poll() is not None or ctrl.poll() is not None:
-                    no_run = "a node ended before the run was in its stride"
+                    no_run, ended_early = "a node ended before the run was in its stride", True
                     break
                 if all((d / f).exists() and (d / f).stat().st_size > 0 for f in ("rig_frames.log", "frames.log")):
                     break
@@ -400,7 +400,7 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
     row = evaluate(sc, d, prof, t_action, t_action_wall, t_end, ctrl.returncode, rig.returncode)
     row["harness"] = {"t_action_monotonic": t_action, "t_action_wall": t_action_wall, "t_end_monotonic": t_end}
     row["sync_before_s"] = sync_s
-    if no_run and row.get("outcome") == "premature" and row.get("explained_by_stall") and "ended before" in no_run:
+    if ended_early and row.get("outcome") == "premature" and row.get("explained_by_stall"):
         # a node latched a timeout inside a measured stall before the run was in its stride:
         # a premature attempt like any other, explained the same way
         row["premature"] = f"{row['premature']} ({no_run})"
@@ -568,18 +568,17 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
         # only relays it from RIG_Status) or the controller's sensor timeout
         t_f = sup.get("fault_t_monotonic")
         trips = [x for x in rig.get("watchdog_trip_times_monotonic") or [] if x is not None]
+        lead = 0.0
         if trips and (sup.get("fault") == "rig_watchdog" or t_f is None or min(trips) <= t_f):
             t_f, silence = min(trips), prof.watchdog_s
-            win = (t_f - silence - T, t_f)
         elif sup.get("fault") == "rig_watchdog" and t_f is not None:
             # the rig's own trip time is gone with it (killed before writing rig.json): the
             # controller relays the trip from RIG_Status, sent once per status cycle, so the
             # trip came up to one cycle before the relay
-            silence = prof.watchdog_s
-            win = (t_f - prof.status_s - silence - T, t_f)
+            silence, lead = prof.watchdog_s, prof.status_s
         else:
             t_f, silence = (t_f if t_f is not None else t_start), prof.timeout_s
-            win = (None if t_f is None else t_f - silence - T, t_f)
+        win = (None if t_f is None else t_f - lead - silence - T, t_f)
         need = max(silence - T, T)
     else:
         win = (t0, t_safe if t_safe is not None else t_end)
