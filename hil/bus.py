@@ -19,10 +19,11 @@ from pathlib import Path
 
 import can
 
+from models.errors import NodeError
 from models.validate import ConfigError
 
 
-class BusError(Exception):
+class BusError(NodeError):
     """A bus that cannot be opened or used (one clear line, exit code 3)."""
 
 
@@ -96,7 +97,7 @@ def open_bus(bus_cfg: dict) -> can.BusABC:
         return can.Bus(**cfg)
     except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise BusError(f"cannot open bus {describe(cfg)}: {msg}") from None
+        raise BusError(f"cannot open bus {describe(cfg)}: {msg}") from exc
 
 
 def free_port() -> int:
@@ -122,7 +123,7 @@ class LoopbackHub:
                 probe.bind((HUB_HOST, self.port))
             except OSError as exc:
                 raise BusError(f"loopback hub: {HUB_HOST}:{self.port} is taken ({exc.strerror}); another "
-                               f"`hil hub` running? choose another port") from None
+                               f"`hil hub` running? choose another port") from exc
         out = open(self.log_path, "w") if self.log_path else subprocess.DEVNULL
         self.proc = subprocess.Popen([sys.executable, "-m", "can_remote", "-i", "virtual", "-c", "hub",
                                       "-H", HUB_HOST, "-p", str(self.port)],
@@ -144,6 +145,12 @@ class LoopbackHub:
     @property
     def bus_cfg(self) -> dict:
         return {"interface": "remote", "channel": f"ws://{HUB_HOST}:{self.port}/"}
+
+    def __enter__(self) -> "LoopbackHub":
+        return self if self.proc is not None else self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
 
     def stop(self) -> None:
         if self.proc is not None and self.proc.poll() is None:

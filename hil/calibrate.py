@@ -22,6 +22,7 @@ covariance σ² (JᵀJ)⁻¹ at the solution, σ² = RSS/(N − 3) of the inlier
 from __future__ import annotations
 
 import numpy as np
+from models.errors import ConfigError
 
 
 def curve(l, s2, s3):
@@ -82,7 +83,7 @@ def fit_tendon(u: np.ndarray, f: np.ndarray, *, noise_n: float = 0.02,
 
 
 # ----------------------------------------------------------------------------- frames -> samples
-class CalibrationError(Exception):
+class CalibrationError(ConfigError):
     """The log holds too little to fit (exit code 2, one line)."""
 
 

@@ -10,10 +10,11 @@ import can
 from drivers.canio import TxQueueFull, count_error_frame, is_bus_off, send_frame
 from drivers.realtime import after_warmup
 from hil.control_core import TendonControllerCore
+from models.errors import NodeError
 from models.validate import ConfigError
 
 
-class ControlNodeError(Exception):
+class ControlNodeError(NodeError):
     """The controller node stopped because of the bus or a silent rig (exit code 3)."""
 
 
@@ -39,7 +40,7 @@ class FrameLog:
                 Path(path).parent.mkdir(parents=True, exist_ok=True)
                 self.writer = can.Logger(str(path))
             except (OSError, ValueError) as exc:     # unwritable place, unknown suffix
-                raise ConfigError(f"frame log {path}: cannot open ({getattr(exc, 'strerror', None) or exc})") from None
+                raise ConfigError(f"frame log {path}: cannot open ({getattr(exc, 'strerror', None) or exc})") from exc
         # .blf and .mf4 are written in blocks and complete only after close(): nothing to flush
         self._file = getattr(self.writer, "file", None) if not str(path or "").endswith((".blf", ".mf4")) else None
 
@@ -53,6 +54,12 @@ class FrameLog:
                     self._file.flush()
                     self.flushes += 1
                     self._next_flush = now + self.flush_s
+
+    def __enter__(self) -> "FrameLog":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def close(self) -> None:
         if self.writer is not None:
@@ -99,7 +106,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
         try:
             send_frame(bus, msg, retry_s=tx_queue_full_s, counts=counts)
         except (TxQueueFull, can.CanError) as exc:
-            raise ControlNodeError(f"bus send failed: {exc}") from None
+            raise ControlNodeError(f"bus send failed: {exc}") from exc
         msg.timestamp = time.time()
         msg.is_rx = False
         deferred.append(msg)
@@ -172,7 +179,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
             try:
                 msg = bus.recv(timeout=sup.stall.waiting(timeout))
             except can.CanError as exc:
-                raise ControlNodeError(f"bus receive failed: {exc}") from None
+                raise ControlNodeError(f"bus receive failed: {exc}") from exc
             sup.stall.tick(time.monotonic())
             if msg is None and started and sup.check_timeouts(time.monotonic(), core.k, trip=False) <= 0:
                 # about to trip: one last non-blocking look, since this process may have been
@@ -180,7 +187,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
                 try:
                     msg = bus.recv(timeout=0.0)
                 except can.CanError as exc:
-                    raise ControlNodeError(f"bus receive failed: {exc}") from None
+                    raise ControlNodeError(f"bus receive failed: {exc}") from exc
                 if msg is None:
                     sup.check_timeouts(time.monotonic(), core.k)     # nothing pending: stale for real
             if msg is None:

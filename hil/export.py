@@ -25,6 +25,7 @@ import numpy as np
 
 from drivers.frames import dbc_path
 from hil.replay import LogError, read_log
+from models.errors import ConfigError
 
 # units of the results' columns (hil/results.py and the maglev's record)
 RESULT_UNITS = {"q": "rad", "q_d": "rad", "e": "rad", "theta": "rad", "tension": "N", "tau": "N m",
@@ -32,7 +33,7 @@ RESULT_UNITS = {"q": "rad", "q_d": "rad", "e": "rad", "theta": "rad", "tension":
                 "v_requested": "V", "force": "N"}
 
 
-class ExportError(Exception):
+class ExportError(ConfigError):
     """One line, exit code 2 (an unreadable log, no frames, a results file of another run)."""
 
 
@@ -76,7 +77,7 @@ def export(log: Path, exp, to: Path, results: Path | None = None) -> dict:
     try:
         frames = read_log(Path(log)).frames
     except LogError as exc:
-        raise ExportError(str(exc)) from None
+        raise ExportError(str(exc)) from exc
     if not frames:
         raise ExportError(f"{log}: no CAN frames in it")
     dbc = dbc_path(exp.dbc_name)
@@ -90,7 +91,7 @@ def export(log: Path, exp, to: Path, results: Path | None = None) -> dict:
             try:
                 res = dict(np.load(results))
             except (OSError, ValueError) as exc:
-                raise ExportError(f"--results {results}: cannot read ({exc})") from None
+                raise ExportError(f"--results {results}: cannot read ({exc})") from exc
             codec = exp.controller_codec()
             sensor_ids = {codec.frames[n].frame_id for n in codec.layout.sensor_messages}
             first = next((float(f.timestamp) for f in frames if f.arbitration_id in sensor_ids), float(frames[0].timestamp))

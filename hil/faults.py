@@ -824,7 +824,7 @@ def reevaluate(out: Path, progress=print) -> tuple[list[dict], list[dict]]:
     try:
         report = json.loads((out / "faults.json").read_text())
     except (OSError, ValueError) as exc:
-        raise ConfigError(f"hil faults --reevaluate: no readable {out / 'faults.json'} ({exc})") from None
+        raise ConfigError(f"hil faults --reevaluate: no readable {out / 'faults.json'} ({exc})") from exc
     pd = report["profile"]
     prof = Profile(**pd)
     by_name = {s.name: s for s in scenarios(prof)}

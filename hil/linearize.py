@@ -228,8 +228,8 @@ def with_gains(exp, law: str, pairs: list[str]):
         k, v = p.split("=", 1)
         try:
             vals = [float(x) for x in v.split(",")]
-        except ValueError:
-            raise ConfigError(f"--gain {p!r}: expected numbers") from None
+        except ValueError as exc:
+            raise ConfigError(f"--gain {p!r}: expected numbers") from exc
         over[k] = vals[0] if len(vals) == 1 else vals
     out = copy.copy(exp)
     out.raw = dict(exp.raw, gains=over)

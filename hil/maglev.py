@@ -18,8 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.maglev import (MAGLEV_REGISTRY, MaglevMeasurement, MaglevModel,
-                                make_maglev_controller)
+from controllers.maglev import (MAGLEV_REGISTRY, MaglevMeasurement, MaglevModel)
 from drivers.maglev import CurrentSensor, GapSensor, MaglevCodec, MaglevSensorAssembler, VoltageAmplifier
 from hil.control_core import ControllerCoreBase
 from models.maglev import GapTrajectory

@@ -22,13 +22,14 @@ import numpy as np
 
 from drivers.tendon_rig import TendonRigCodec
 from hil.control_core import TendonControllerCore
+from models.errors import ConfigError
 
 # `(t) iface ID#DATA` (classic) or `(t) iface ID##FDATA` (CAN FD: F the flags nibble, bit 0 BRS,
 # bit 1 ESI), candump -L and python-can's log writer, an optional direction at the end
 CANDUMP_LINE = re.compile(r"^\((\d+(?:\.\d+)?)\)\s+(\S+)\s+([0-9A-Fa-f]{1,8})#(#[0-9A-Fa-f])?([0-9A-Fa-f]*)(?:\s+[TR])?\s*$")
 
 
-class LogError(Exception):
+class LogError(ConfigError):
     """A log that cannot be read at all (exit code 2, one line)."""
 
 
@@ -66,7 +67,7 @@ def read_log(path: Path) -> LogRead:
         try:
             reader = can.LogReader(str(path))
         except (ValueError, OSError) as exc:
-            raise LogError(f"{path}: cannot read this log ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+            raise LogError(f"{path}: cannot read this log ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from exc
         try:
             for msg in reader:
                 if msg.is_error_frame:

@@ -36,11 +36,12 @@ from pathlib import Path
 import numpy as np
 
 from hil.sweep_run import LOWER_IS_WORSE, NUMERIC_EXCLUDE, metric_names, run_case, run_case_saved
-from hil.sweep_spec import Spec, _n_links, expand, load_spec
+from hil.sweep_spec import Spec, _n_links, expand
 from models.validate import ConfigError
+from models.errors import NodeError
 
 
-class SweepError(Exception):
+class SweepError(NodeError):
     """The sweep's engine cannot run (no scheduler at the address, a cluster that fails)."""
 
 
@@ -131,14 +132,14 @@ def _dask(todo: list[dict], out: Path, prog: Progress, scheduler: str | None, wo
             try:
                 client = Client(scheduler, timeout="10s")
             except (OSError, TimeoutError) as exc:
-                raise SweepError(f"--scheduler {scheduler}: no Dask scheduler answers there ({exc})") from None
+                raise SweepError(f"--scheduler {scheduler}: no Dask scheduler answers there ({exc})") from exc
         else:
             n = workers or os.cpu_count() or 1
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                    dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
             client = Client(cluster)
     except ImportError as exc:           # pragma: no cover - dask is a dependency
-        raise SweepError(f"dask.distributed is not installed ({exc})") from None
+        raise SweepError(f"dask.distributed is not installed ({exc})") from exc
     info = {"scheduler": client.scheduler.address, "dashboard": client.dashboard_link,
             "workers": len(client.scheduler_info(n_workers=-1)["workers"]),
             "start_s": time.perf_counter() - t0}           # connecting, or starting the LocalCluster
@@ -447,43 +448,3 @@ def plots(out: Path, spec: Spec, rows: list[dict]) -> list[Path]:
         plt.close(fig)
         paths.append(p)
     return paths
-
-
-# --- the command ----------------------------------------------------------------------------
-
-def add_subparser(sub) -> None:
-    p = sub.add_parser("sweep", help="robustness / gain study: many offline runs on dask.distributed "
-                                     "(docs/sweep.md)")
-    p.add_argument("spec", help="sweep spec YAML (e.g. configs/sweeps/psfb-vs-pid-mc.yaml)")
-    p.add_argument("--out", required=True, help="output directory (cases/, results.csv, summary.md, plots)")
-    p.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://HOST:8786 "
-                                      "(default: an embedded LocalCluster)")
-    p.add_argument("--workers", type=int, help="LocalCluster workers (default: one per core)")
-    p.add_argument("--resume", action="store_true", help="skip the cases already finished in --out")
-    p.add_argument("--limit", type=int, help="the first N cases only (whole draws first)")
-    p.add_argument("--serial", action="store_true", help="no Dask: every case in this process")
-    p.add_argument("--no-worst", action="store_true", help="do not re-run the worst cases")
-    p.set_defaults(func=cmd_sweep)
-
-
-def cmd_sweep(args) -> int:
-    if args.limit is not None and args.limit < 1:
-        raise ConfigError(f"--limit: expected a positive number of cases, got {args.limit}")
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError(f"--workers: expected a positive number, got {args.workers}")
-    if args.scheduler and (args.workers or args.serial):
-        raise ConfigError("--scheduler: the cluster has its own workers; drop --workers/--serial")
-    spec = load_spec(args.spec)
-    out = Path(args.out)
-    try:
-        info = run_sweep(spec, out, scheduler=args.scheduler, workers=args.workers, resume=args.resume,
-                         limit=args.limit, serial=args.serial, worst=not args.no_worst)
-    except SweepError as exc:
-        print(f"hil: error: {exc}", file=sys.stderr)
-        return 3
-    except KeyboardInterrupt as exc:
-        print(f"hil sweep: interrupted: {exc}", file=sys.stderr)
-        return 130
-    print(f"hil sweep: {info['finished']}/{info['cases']} cases ({info['ran']} run, {info['skipped']} resumed) in "
-          f"{info['wall_s']:.1f} s -> {out / 'summary.md'}")
-    return 0

@@ -556,7 +556,7 @@ def _case(spec: Spec, view: BaseView, files: str, index: int, draw_i, draw: dict
             exp.make_law()
             exp.rig_params()
         except ConfigError as exc:
-            raise ConfigError(f"{where} ({', '.join(f'{k}={v}' for k, v in labels.items())}): {exc}") from None
+            raise ConfigError(f"{where} ({', '.join(f'{k}={v}' for k, v in labels.items())}): {exc}") from exc
     for k in ("rig", "controller_file"):
         d[k] = str(d[k])
     h = case_hash(d, spec.settle_s, files)

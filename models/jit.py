@@ -41,13 +41,17 @@ def source_stamp() -> str:
     machine code of every kernel it calls, often from other files (a rig kernel calls the
     plant's RK4): after an edit or a `git pull` such a cache would silently run the old
     equations. So the whole cache lives in a directory named by this stamp: any change of any
-    source starts a fresh one."""
+    source starts a fresh one. The command-line layer (hil/cli.py, hil/commands/) defines and
+    freezes no kernel and is left out, so editing a command does not recompile."""
     import hashlib
     from pathlib import Path
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
     for pkg in PACKAGES:
         for f in sorted((root / pkg).rglob("*.py")):
+            rel = f.relative_to(root).as_posix()
+            if rel == "hil/cli.py" or rel.startswith("hil/commands/"):
+                continue
             text = f.read_bytes()
             if pkg == "models" or b"kernel" in text:
                 h.update(str(f.relative_to(root)).encode())

@@ -11,8 +11,7 @@ from typing import Any
 import numpy as np
 
 
-class ConfigError(Exception):
-    """A user-caused configuration problem (one clear line, exit code 2)."""
+from models.errors import ConfigError, HilError  # noqa: F401  (re-exported: every layer imports it from here)
 
 
 _MISSING = object()
@@ -35,8 +34,8 @@ def as_float(val: Any, where: str, *, positive: bool = False, nonneg: bool = Fal
         # PyYAML (YAML 1.1) reads "1.48e8" as a string; accept plain numeric strings
         try:
             val = float(val)
-        except ValueError:
-            raise ConfigError(f"{where}: expected a number, got {val!r}") from None
+        except ValueError as exc:
+            raise ConfigError(f"{where}: expected a number, got {val!r}") from exc
     if isinstance(val, bool) or not isinstance(val, (int, float)):
         raise ConfigError(f"{where}: expected a number, got {type(val).__name__} ({val!r})")
     x = float(val)

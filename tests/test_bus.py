@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import hil.bus as bus
-import hil.cli as cli
+import hil.orchestrate as orchestrate
 from hil.bus import DEFAULT_HUB_PORT, HUB_HOST, MULTICAST_BUS, LoopbackHub, open_bus, resolve_auto
 from hil.config import load_experiment
 from hil.offline import run_offline
@@ -41,18 +41,18 @@ def test_auto_resolution_order(monkeypatch):
     exp = load_experiment(CONFIG)
     assert exp.bus["interface"] == "auto"
     monkeypatch.setattr(bus, "vcan0_exists", lambda: True)
-    monkeypatch.setattr(cli, "vcan0_exists", lambda: True)
+    monkeypatch.setattr(orchestrate, "vcan0_exists", lambda: True)
     assert resolve_auto({"interface": "auto"}) == {"interface": "socketcan", "channel": "vcan0"}
-    assert cli.auto_transport(exp) == ({"interface": "socketcan", "channel": "vcan0"}, False)
+    assert orchestrate.auto_transport(exp) == ({"interface": "socketcan", "channel": "vcan0"}, False)
     monkeypatch.setattr(bus, "vcan0_exists", lambda: False)
-    monkeypatch.setattr(cli, "vcan0_exists", lambda: False)
+    monkeypatch.setattr(orchestrate, "vcan0_exists", lambda: False)
     assert resolve_auto({"interface": "auto"}) == {"interface": "remote",
                                                    "channel": f"ws://{HUB_HOST}:{DEFAULT_HUB_PORT}/"}
     assert resolve_auto({"interface": "auto"}, hub_port=50123)["channel"] == f"ws://{HUB_HOST}:50123/"
-    monkeypatch.setattr(cli, "private_netns_works", lambda: True)
-    assert cli.auto_transport(exp) == (MULTICAST_BUS, True)
-    monkeypatch.setattr(cli, "private_netns_works", lambda: False)
-    assert cli.auto_transport(exp) == (None, False)          # None: run_two_processes starts a hub
+    monkeypatch.setattr(orchestrate, "private_netns_works", lambda: True)
+    assert orchestrate.auto_transport(exp) == (MULTICAST_BUS, True)
+    monkeypatch.setattr(orchestrate, "private_netns_works", lambda: False)
+    assert orchestrate.auto_transport(exp) == (None, False)          # None: run_two_processes starts a hub
 
 
 def _port_free(port: int) -> bool:
@@ -94,7 +94,7 @@ def test_run_over_auto_uses_the_loopback_hub_and_equals_offline(tmp_path, monkey
     same periods, bit for bit, as offline), and stops the hub."""
     monkeypatch.setattr(bus, "vcan0_exists", lambda: False)
     out = tmp_path / "auto"
-    s = cli.run_two_processes(str(CONFIG), out, controller="pid", duration=0.5, progress=False,
+    s = orchestrate.run_two_processes(str(CONFIG), out, controller="pid", duration=0.5, progress=False,
                               quiet=True, plots=False)
     assert s["bus"].startswith(f"remote:ws://{HUB_HOST}:"), s["bus"]
     assert (out / "hub.log").exists()
