@@ -81,7 +81,7 @@ class ControllerModel:
         try:
             nv = positive_null_vector(jj.T)
         except ValueError as exc:
-            raise ConfigError(f"{where}.jacobian_pattern: {exc}") from None
+            raise ConfigError(f"{where}.jacobian_pattern: {exc}") from exc
         r_a = as_vector(require(d, "pulley_radius_m", where), f"{where}.pulley_radius_m", m, positive=True)
         est = d.get("initial_estimates", {}) or {}
         no_extra_keys(est, set(link_model.param_names), f"{where}.initial_estimates")

@@ -28,10 +28,10 @@ def load_torque_table(path: Path, m: int) -> tuple[np.ndarray, np.ndarray]:
                 continue
             try:
                 vals = [float(x) for x in row]
-            except ValueError:
+            except ValueError as exc:
                 if not rows and lineno == 1:
                     continue                  # header
-                raise ConfigError(f"{path}:{lineno}: not a number in {row!r}") from None
+                raise ConfigError(f"{path}:{lineno}: not a number in {row!r}") from exc
             if len(vals) != m + 1:
                 raise ConfigError(f"{path}:{lineno}: expected t and {m} torques, got {len(vals)} columns")
             rows.append(vals)

@@ -75,7 +75,7 @@ def send_frame(bus: can.BusABC, msg: can.Message, *, retry_s: float, counts: dic
             elif now >= deadline:
                 raise TxQueueFull(f"transmit queue full (ENOBUFS) for {retry_s:g} s: frame "
                                   f"0x{msg.arbitration_id:03X} not sent "
-                                  f"({counts['tx_enobufs']} refused attempts in this run)") from None
+                                  f"({counts['tx_enobufs']} refused attempts in this run)") from exc
             time.sleep(TX_RETRY_SLEEP_S)
 
 

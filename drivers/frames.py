@@ -109,8 +109,8 @@ def e2e_data_ids(msg) -> tuple[tuple[int, ...] | None, str | None]:
                              "(the list for E2E profile 2, the single id for the old variant)")
         try:
             ids = tuple(int(x, 0) for x in text.replace(" ", "").split(","))
-        except ValueError:
-            raise ValueError(f"{msg.name}: E2EDataIdList {text!r} is not a comma-separated list of ints") from None
+        except ValueError as exc:
+            raise ValueError(f"{msg.name}: E2EDataIdList {text!r} is not a comma-separated list of ints") from exc
         if len(ids) != N_DATA_IDS or not all(0 <= i <= 255 for i in ids):
             raise ValueError(f"{msg.name}: E2EDataIdList needs {N_DATA_IDS} data ids 0..255, got {text!r}")
         sig = {s.name: s for s in msg.signals}

@@ -63,7 +63,7 @@ def load_key(path) -> bytes:
     try:
         st = p.stat()
     except OSError as exc:
-        raise ConfigError(f"bus.secoc.key_file {p}: {exc.strerror or exc} (`hil keygen --out {p}` writes one)") from None
+        raise ConfigError(f"bus.secoc.key_file {p}: {exc.strerror or exc} (`hil keygen --out {p}` writes one)") from exc
     if not stat.S_ISREG(st.st_mode):
         raise ConfigError(f"bus.secoc.key_file {p}: not a regular file")
     if st.st_mode & 0o077:
@@ -72,7 +72,7 @@ def load_key(path) -> bytes:
     try:
         key = p.read_bytes()
     except OSError as exc:
-        raise ConfigError(f"bus.secoc.key_file {p}: {exc.strerror or exc}") from None
+        raise ConfigError(f"bus.secoc.key_file {p}: {exc.strerror or exc}") from exc
     if len(key) != KEY_BYTES:
         raise ConfigError(f"bus.secoc.key_file {p}: {len(key)} bytes, an AES-128 key is {KEY_BYTES} "
                           f"(`hil keygen --out {p} --force` writes a new one)")

@@ -37,8 +37,8 @@ def parse_specs(specs: list[str] | None, kinds=KINDS, where: str = "--inject") -
         try:
             t = float(t_text)
             param = float(p_text) if p_text else None
-        except ValueError:
-            raise ConfigError(f"{where} {spec!r}: T and PARAM must be numbers") from None
+        except ValueError as exc:
+            raise ConfigError(f"{where} {spec!r}: T and PARAM must be numbers") from exc
         if t < 0 or not math.isfinite(t):
             raise ConfigError(f"{where} {spec!r}: T must be >= 0")
         out.append((kind, t, param))

@@ -21,12 +21,13 @@ import numpy as np
 from drivers.canio import TxQueueFull, count_error_frame, is_bus_off, send_frame
 from drivers.realtime import after_warmup, sleep_until, wait_until
 from virtual_rig.tendon_rig import TendonRigCore
+from models.errors import NodeError
 
 
 CTRL_SAFE_STOP = 7                 # CTRL_Status.State (dbc/*.dbc VAL_ tables)
 
 
-class RigNodeError(Exception):
+class RigNodeError(NodeError):
     """The rig node stopped for a reason outside the plant (silent controller, dead bus)."""
 
 
@@ -50,7 +51,7 @@ class RigLink:
         try:
             send_frame(self.bus, msg, retry_s=self.retry_s, counts=self.core.transport)
         except (TxQueueFull, can.CanError) as exc:
-            raise RigNodeError(f"bus send failed: {exc}") from None
+            raise RigNodeError(f"bus send failed: {exc}") from exc
         if self.on_frame is not None:
             msg.timestamp = time.time()
             msg.is_rx = False
@@ -63,7 +64,7 @@ class RigLink:
             try:
                 msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
             except can.CanError as exc:
-                raise RigNodeError(f"bus receive failed: {exc}") from None
+                raise RigNodeError(f"bus receive failed: {exc}") from exc
             if msg is not None and not msg.is_error_frame and self.verifier is not None \
                     and self.verifier.protects(msg.arbitration_id):
                 cls, data = self.verifier.open(msg.arbitration_id, bytes(msg.data))
