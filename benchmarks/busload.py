@@ -39,7 +39,8 @@ def main() -> int:
         classic.append((path.stem, exp))
         rows, load = experiment_busload(exp, int(args.bitrate))
         _, load_plain = experiment_busload(exp, int(args.bitrate), e2e=False)
-        n, m = (exp.model.n, exp.model.m) if exp.kind == "tendon" else ("-", "-")
+        layout = exp.controller_codec().layout        # links and actuators of the rig's frames
+        n, m = len(getattr(layout, "links", ())) or "-", len(getattr(layout, "commands", ())) or "-"
         fps = sum(r[3] for r in rows)
         bits = sum(r[4] for r in rows)
         periodic = sum(r[2] for r in rows if abs(r[3] - 1 / exp.run.period_s) < 1e-9)

@@ -7,7 +7,9 @@ the discretisation its `step` uses.
 """
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -18,25 +20,39 @@ from models.trajectory import Trajectory
 from models.validate import (ConfigError, as_float, as_matrix, as_vector, no_extra_keys,
                              require)
 
-REGISTRY: dict[str, type["Controller"]] = {}
+# every law of every rig kind, by its YAML name; each class carries `registry_name` and
+# `rig_kind` (hil/rigs/: a kind's laws are the entries of its name)
+REGISTRY: dict[str, type] = {}
 
 
-def register(name: str, registry: dict | None = None):
-    """Class decorator: the law under its YAML name in `registry` (default: the tendon laws')."""
-    reg = REGISTRY if registry is None else registry
-
+def register(name: str, kind: str = "tendon"):
+    """Class decorator: the law under its YAML name, a law of rig kind `kind`."""
     def deco(cls):
+        if name in REGISTRY and REGISTRY[name] is not cls:
+            raise ValueError(f"law {name!r} registered twice ({REGISTRY[name].__name__}, {cls.__name__})")
         cls.registry_name = name
-        reg[name] = cls
+        cls.rig_kind = kind
+        REGISTRY[name] = cls
         return cls
     return deco
 
 
+def make_law(name: str, kind: str, model, gains: dict, trajectory, period_s: float, *,
+             where: str = "gains", base_dir=None):
+    """The one factory of every kind's laws: law `name` of rig kind `kind` from its model
+    estimates, gains, trajectory and period (`where` names the gains in error messages,
+    `base_dir` is where the law's files, e.g. a replay table, are found)."""
+    cls = REGISTRY.get(name)
+    if cls is None or cls.rig_kind != kind:
+        known = sorted(k for k, v in REGISTRY.items() if v.rig_kind == kind)
+        raise ConfigError(f"controller: unknown law {name!r} for the {kind} rig (known: {known})")
+    return cls.from_config(model, gains or {}, trajectory, period_s, where=where, base_dir=base_dir)
+
+
 def make_controller(name: str, model: "ControllerModel", gains: dict, trajectory: Trajectory,
                     period_s: float, base_dir=None) -> "Controller":
-    if name not in REGISTRY:
-        raise ConfigError(f"controller: unknown law {name!r} (known: {sorted(REGISTRY)})")
-    return REGISTRY[name](model, gains or {}, trajectory, period_s, base_dir=base_dir)
+    """A tendon law (make_law of kind "tendon")."""
+    return make_law(name, "tendon", model, gains, trajectory, period_s, base_dir=base_dir)
 
 
 @dataclass
@@ -188,11 +204,32 @@ def _get_attr(obj, dotted: str):
     return obj
 
 
-class Controller:
-    """Base class: subclasses implement reset() and step(); state() returns arrays."""
+class Law(Protocol):
+    """What every law of every rig kind offers the controller cores (hil/control_core.py,
+    hil/rigs/maglev.py): built by `make_law`, reset on the first measurement, then one
+    `step(t, measurement)` per period returning the kind's command."""
+
+    registry_name: str
+    rig_kind: str
+
+    def reset(self, meas) -> None: ...
+
+    def step(self, t: float, meas): ...
+
+
+class Controller(abc.ABC):
+    """Base class of the tendon laws: subclasses implement reset() and step(); state()
+    returns arrays."""
 
     registry_name = "abstract"
+    rig_kind = "tendon"
     gain_keys: set[str] = set()
+
+    @classmethod
+    def from_config(cls, model: ControllerModel, gains: dict, trajectory: Trajectory, period_s: float, *,
+                    where: str = "gains", base_dir=None) -> "Controller":
+        """make_law's constructor call (the tendon laws name their gains gains.<law>)."""
+        return cls(model, gains, trajectory, period_s, base_dir=base_dir)
 
     def __init__(self, model: ControllerModel, gains: dict, trajectory: Trajectory,
                  period_s: float, base_dir=None):
@@ -204,11 +241,13 @@ class Controller:
         self.period_s = float(period_s)
         self.jj_t_pinv = np.linalg.pinv(model.jj.T)     # [J_j^T]^+ = J_j (J_j^T J_j)^-1 (3.10)
 
+    @abc.abstractmethod
     def reset(self, meas: TendonMeasurement) -> None:
-        raise NotImplementedError
+        """Start from the first measurement (filters, integrators, the trajectory's start)."""
 
+    @abc.abstractmethod
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
-        raise NotImplementedError
+        """The sampled law: one period's command from the period's measurement."""
 
     def state(self) -> dict[str, np.ndarray]:
         return {}

@@ -64,11 +64,9 @@ from models.jit import kernel, register_warmup
 from models.maglev import G, GapTrajectory, backemf_factor, flux_constant, gap_reference, inductance
 from models.validate import ConfigError, as_float, no_extra_keys, require
 
-MAGLEV_REGISTRY: dict[str, type] = {}
-
-
 def register_maglev(name: str):
-    return register(name, MAGLEV_REGISTRY)
+    """A maglev law in the one law registry (controllers.base.REGISTRY), kind "maglev"."""
+    return register(name, kind="maglev")
 
 
 @dataclass
@@ -206,6 +204,12 @@ def maglev_psfb_step(t, z, i_c, p, par, out, counts):
 class MaglevPSFB:
     """(6.15)-(6.39), module docstring. State: the filter variable p = e_f + k e."""
 
+    @classmethod
+    def from_config(cls, model: MaglevModel, gains: dict, trajectory: GapTrajectory, period_s: float, *,
+                    where: str = "gains", base_dir=None) -> "MaglevPSFB":
+        """make_law's constructor call."""
+        return cls(model, gains, trajectory, period_s, where=where)
+
     def __init__(self, model: MaglevModel, gains: dict, trajectory: GapTrajectory, period_s: float,
                  where: str = "gains"):
         no_extra_keys(gains, GAIN_KEYS, where)
@@ -291,9 +295,9 @@ class MaglevPSFB:
 
 def make_maglev_controller(name: str, model: MaglevModel, gains: dict, trajectory: GapTrajectory,
                            period_s: float, where: str = "gains"):
-    if name not in MAGLEV_REGISTRY:
-        raise ConfigError(f"controller: unknown maglev law {name!r} (known: {sorted(MAGLEV_REGISTRY)})")
-    return MAGLEV_REGISTRY[name](model, gains or {}, trajectory, period_s, where=where)
+    """A maglev law (controllers.base.make_law of kind "maglev")."""
+    from controllers.base import make_law
+    return make_law(name, "maglev", model, gains, trajectory, period_s, where=where)
 
 
 def _warm_up() -> None:

@@ -41,7 +41,6 @@ import numpy as np
 
 from controllers.base import register
 from controllers.continuous import StateLayout
-from controllers.base import Controller
 from controllers.link_kernels import (LAW0, desired_tension_into, law_pack, link_args, link_rates_into,
                                       model_args, phi_hat_into, tension_ceiling_into)
 from controllers.psfb import AdaptiveLinkLaw, actuator_filter_matrix

@@ -22,19 +22,16 @@ the experiment files shipped in configs/ (works from a wheel too).
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import yaml
 
-from controllers.base import REGISTRY, ControllerModel
-from controllers.maglev import MAGLEV_REGISTRY
-from drivers.channels import Amplifier, Encoder, LoadCell
-from models.trajectory import Trajectory, trajectory_from_dict
+from hil.rigs import DEFAULT_KIND, RigKind, rig_kind
 from hil.supervisor import Limits, SupervisionSettings, Supervisor
-from models.validate import ConfigError, as_float, as_vector, no_extra_keys, require
+from models.validate import ConfigError, as_float, no_extra_keys, require
 
 PACINGS = ("lockstep", "realtime")
 
@@ -172,49 +169,34 @@ class RunSettings:
 
 
 @dataclass
-class Hardware:
-    """The controller's view of the sensors and amplifiers (calibration of the installation)."""
-
-    encoder: Encoder
-    cells: list[LoadCell]
-    amplifier: Amplifier
-
-    @classmethod
-    def from_dict(cls, d: dict, m: int, where="hardware") -> "Hardware":
-        no_extra_keys(d, {"encoder_cpr", "load_cell", "torque_constant_nm_per_a", "current_limit_a",
-                          "source"}, where)
-        cpr = int(as_float(d.get("encoder_cpr", 20000), f"{where}.encoder_cpr", positive=True))
-        cell = d.get("load_cell", {}) or {}
-        no_extra_keys(cell, {"gain_n_per_code", "zero_code", "source"}, f"{where}.load_cell")
-        gains = as_vector(cell.get("gain_n_per_code", 0.006), f"{where}.load_cell.gain_n_per_code", m,
-                          positive=True)
-        zeros = as_vector(cell.get("zero_code", 400), f"{where}.load_cell.zero_code", m, nonneg=True)
-        kt = as_float(d.get("torque_constant_nm_per_a", 0.0302), f"{where}.torque_constant_nm_per_a",
-                      positive=True)
-        imax = as_float(d.get("current_limit_a", 11.0), f"{where}.current_limit_a", positive=True)
-        return cls(Encoder(cpr=cpr), [LoadCell(g, z) for g, z in zip(gains, zeros)],
-                   Amplifier(kt_nm_per_a=kt, i_max_a=imax))
-
-
-@dataclass
 class Experiment:
+    """One experiment of any rig kind: `kind` (hil/rigs/) knows its model, hardware, laws,
+    cores, codec, plots and results; this class holds the validated files and delegates."""
+
     path: Path
+    kind: RigKind
     name: str
     rig_path: Path
     rig_dict: dict
     controller_path: Path
     law: str
     laws: dict
-    model: ControllerModel
-    hardware: Hardware
-    trajectory: Trajectory
+    model: Any                       # the kind's controller model (ControllerModel, MaglevModel)
+    hardware: Any                    # the kind's sensors and actuators (Hardware, MaglevHardware)
+    trajectory: Any                  # a Trajectory (tendon), the validated mapping (maglev: one GapTrajectory per law)
     run: RunSettings
     bus: dict
     raw: dict = field(repr=False, default_factory=dict)
     limits: Limits = field(default_factory=Limits)
-    kind = "tendon"
-    registry = REGISTRY
-    dbc_names = ("tendon_rig", "tendon_rig_fd")       # classic CAN, CAN FD (bus.fd)
+
+    @property
+    def registry(self) -> dict:
+        """This kind's laws by registry name."""
+        return self.kind.laws
+
+    @property
+    def dbc_names(self) -> tuple[str, str]:
+        return self.kind.dbc_names
 
     @property
     def fd(self) -> bool:
@@ -244,55 +226,30 @@ class Experiment:
         return Supervisor(self.run.supervision, self.limits, self.run.period_s, sensor_cycles(codec, self.run.period_s),
                           timeouts_active=self.run.pacing == "realtime")
 
+    # the kind's parts (hil/rigs/<kind>.py)
     def step_limits(self, codec) -> dict:
-        """Largest raw step per period of each encoder signal (FrameClassifier "implausible")."""
-        per_rad = codec.encoder.cpr / (2 * math.pi) * self.run.period_s
-        lim = {}
-        for (msg, sig) in codec.layout.links:
-            lim[(msg, sig)] = (math.ceil(self.limits.max_link_speed_rad_s * per_rad) + 1, codec.encoder.wire_bits)
-        for (msg, sig) in codec.layout.motors:
-            lim[(msg, sig)] = (math.ceil(self.limits.max_motor_speed_rad_s * per_rad) + 1, codec.encoder.wire_bits)
-        return lim
+        """Largest raw step per period of each position signal (FrameClassifier "implausible")."""
+        return self.kind.step_limits(self, codec)
 
     def make_rig_core(self):
-        from virtual_rig.tendon_rig import TendonRigCore
-        return TendonRigCore(self.rig_params(), self.run.period_s, delay_periods=self.run.command_delay_periods,
-                             watchdog_s=self.run.watchdog_s, lockstep=self.run.pacing == "lockstep",
-                             dbc=self.dbc_name)
+        return self.kind.make_rig_core(self)
 
     def make_controller_core(self, law_name: str | None = None):
-        from hil.control_core import TendonControllerCore
-        codec = self.controller_codec()
-        return TendonControllerCore(self.make_law(law_name), codec, self.run.period_s,
-                                    self.supervisor(codec), self.step_limits(codec))
+        return self.kind.make_controller_core(self, law_name)
 
     def summary_line(self, s: dict) -> str:
-        rms = ", ".join(f"{x:.3f}" for x in s["rms_error_deg"])
-        mx = ", ".join(f"{x:.3f}" for x in s["max_error_deg"])
-        return (f"{s['law']}: RMS error [{rms}] deg, max [{mx}] deg, min tension "
-                f"{min(s['min_tension_n']) if s['min_tension_n'] else float('nan'):.2f} N, "
-                f"clamps {s['clamp_counts']}")
+        return self.kind.summary_line(s)
 
     def plot(self, out: Path, res: dict, title: str, truth: dict | None = None) -> list:
-        """The run's PNGs (errors, torques, tensions); the rig's truth is not needed."""
-        from hil.results import plot_results
-        return plot_results(out, res, title)
+        return self.kind.plot(self, out, res, title, truth)
 
     def rig_params(self):
-        from virtual_rig.tendon_plant import TendonRigParams
-        p = TendonRigParams.from_dict(self.rig_dict, where=str(self.rig_path))
-        if (p.n, p.m) != (self.model.n, self.model.m):
-            raise ConfigError(f"{self.rig_path}: rig has n={p.n}, m={p.m} but controller file "
-                              f"{self.controller_path} describes n={self.model.n}, m={self.model.m}")
-        return p
+        return self.kind.rig_params(self)
 
     def controller_codec(self, channel: str | None = None):
         """The controller side's frame codec: the layout of this rig, the controller's
-        own view of the sensors and amplifiers (the hardware section)."""
-        from drivers.tendon_rig import TendonRigCodec
-        hw = self.hardware
-        return TendonRigCodec(self.model.n, self.model.m, hw.encoder, hw.cells, hw.amplifier, channel=channel,
-                              dbc=self.dbc_name)
+        own view of the sensors and actuators (the hardware section)."""
+        return self.kind.controller_codec(self, channel)
 
     def gains(self, law: str | None = None) -> dict:
         law = law or self.law
@@ -308,10 +265,7 @@ class Experiment:
         return gains
 
     def make_law(self, law: str | None = None):
-        from controllers.base import make_controller
-        law = law or self.law
-        return make_controller(law, self.model, self.gains(law), self.trajectory, self.run.period_s,
-                               base_dir=self.controller_path.parent)
+        return self.kind.make_law(self, law or self.law)
 
     def with_overrides(self, controller=None, duration=None, pacing=None):
         exp = copy.copy(self)
@@ -331,57 +285,6 @@ class Experiment:
                 exp.run.command_delay_periods = 1
         exp.run.validate("run")
         return exp
-
-
-class MaglevExperiment(Experiment):
-    """`kind: maglev` (hil/maglev.py): model is a MaglevModel, hardware a MaglevHardware,
-    trajectory the validated trajectory mapping (each law gets its own GapTrajectory: the
-    start gap is set at reset)."""
-
-    kind = "maglev"
-    registry = MAGLEV_REGISTRY
-    dbc_names = ("maglev", "maglev_fd")
-
-    def rig_params(self):
-        from virtual_rig.maglev_plant import MaglevRigParams
-        return MaglevRigParams.from_dict(self.rig_dict, where=str(self.rig_path))
-
-    def make_rig_core(self):
-        from virtual_rig.maglev_rig import MaglevRigCore
-        return MaglevRigCore(self.rig_params(), self.run.period_s, delay_periods=self.run.command_delay_periods,
-                             watchdog_s=self.run.watchdog_s, lockstep=self.run.pacing == "lockstep",
-                             dbc=self.dbc_name)
-
-    def controller_codec(self, channel: str | None = None):
-        from drivers.maglev import MaglevCodec
-        hw = self.hardware
-        return MaglevCodec(hw.gap, hw.current, hw.amplifier, self.model.l_pm_m, channel=channel, dbc=self.dbc_name)
-
-    def make_law(self, law: str | None = None):
-        from controllers.maglev import make_maglev_controller
-        from models.maglev import GapTrajectory
-        law = law or self.law
-        traj = GapTrajectory.from_dict(self.trajectory, f"{self.path}.trajectory")
-        return make_maglev_controller(law, self.model, self.gains(law), traj, self.run.period_s,
-                                      where=f"{self.controller_path}: laws.{law}")
-
-    def make_controller_core(self, law_name: str | None = None):
-        from hil.maglev import MaglevControllerCore
-        codec = self.controller_codec()
-        return MaglevControllerCore(self.make_law(law_name), codec, self.run.period_s, self.supervisor(codec),
-                                    self.step_limits(codec))
-
-    def step_limits(self, codec) -> dict:
-        return {codec._where["Gap"]: (math.ceil(self.limits.max_gap_speed_m_s * self.run.period_s
-                                                     / codec.gap.lsb_m) + 1, None)}
-
-    def summary_line(self, s: dict) -> str:
-        from hil.maglev import summary_line
-        return summary_line(s)
-
-    def plot(self, out: Path, res: dict, title: str, truth: dict | None = None) -> list:
-        from hil.maglev import plot_maglev
-        return plot_maglev(out, res, title, truth, self.model)
 
 
 def deep_merge(base: dict, over: dict) -> dict:
@@ -458,7 +361,8 @@ def _with_overrides(base: dict, exp: dict, key: str, base_path: Path, where: str
     return deep_merge(base, exp[key])
 
 
-def _limits(cdict: dict, n: int, ctrl_path: Path) -> Limits:
+def limits_of(cdict: dict, n: int, ctrl_path: Path) -> Limits:
+    """The controller file's `limits:` section (n: links or axes of its position range)."""
     lim = cdict.get("limits", {}) or {}
     if not isinstance(lim, dict):
         raise ConfigError(f"{ctrl_path}.limits: expected a mapping")
@@ -503,40 +407,12 @@ def experiment_from_dict(d: dict, path: Path) -> Experiment:
     case this way from the base experiment's mapping with the case's overrides."""
     d = copy.deepcopy(d)
     where = str(path)
-    kind = d.get("kind", "tendon")
-    if kind not in ("tendon", "maglev"):
-        raise ConfigError(f"{where}.kind: unknown rig kind {kind!r} (known: tendon, maglev)")
+    kind = rig_kind(d.get("kind", DEFAULT_KIND), f"{where}.kind")
     rig_path = (path.parent / require(d, "rig", where, str)).resolve()
     ctrl_path = (path.parent / require(d, "controller_file", where, str)).resolve()
     rig_dict = _with_overrides(load_yaml(rig_path), d, "rig_overrides", rig_path, where)
-    if rig_dict.get("kind", kind) != kind:
-        raise ConfigError(f"{rig_path}: a {rig_dict.get('kind')!r} rig file in a {kind!r} experiment")
-    if kind == "maglev":
-        from hil.maglev import load_maglev_experiment
-        cdict = _with_overrides(load_yaml(ctrl_path), d, "controller_overrides", ctrl_path, where)
-        run = RunSettings.from_dict(d.get("run", {}) or {}, f"{where}.run")
-        return load_maglev_experiment(path, d, rig_dict, cdict, ctrl_path, rig_path, run, _bus_section(d, where))
-    tend = rig_dict.get("tendons")
-    if isinstance(tend, dict) and isinstance(tend.get("tendon_curve"), str):
-        # a calibrated curve replaces the rig's s2, s3 (the rig's other tendon keys stay)
-        tend.update({k: v for k, v in load_curve_file(tend.pop("tendon_curve"), f"{where}: rig tendons.tendon_curve")
-                     .items() if k != "source"})
+    if rig_dict.get("kind", kind.name) != kind.name:
+        raise ConfigError(f"{rig_path}: a {rig_dict.get('kind')!r} rig file in a {kind.name!r} experiment")
     cdict = _with_overrides(load_yaml(ctrl_path), d, "controller_overrides", ctrl_path, where)
-    cmodel = cdict.get("model")
-    if isinstance(cmodel, dict) and isinstance(cmodel.get("tendon_curve"), str):
-        cmodel["tendon_curve"] = load_curve_file(cmodel["tendon_curve"], f"{where}: controller model.tendon_curve")
-    no_extra_keys(cdict, {"description", "model", "hardware", "laws", "limits"}, str(ctrl_path))
-    model = ControllerModel.from_dict(require(cdict, "model", str(ctrl_path), dict), f"{ctrl_path}.model")
-    hardware = Hardware.from_dict(cdict.get("hardware", {}) or {}, model.m, f"{ctrl_path}.hardware")
-    laws = require(cdict, "laws", str(ctrl_path), dict)
-    law = require(d, "controller", where, str)
-    if law not in REGISTRY:
-        raise ConfigError(f"{where}.controller: unknown law {law!r} (known: {sorted(REGISTRY)})")
-    traj = trajectory_from_dict(require(d, "trajectory", where, dict), model.n, f"{where}.trajectory")
     run = RunSettings.from_dict(d.get("run", {}) or {}, f"{where}.run")
-    bus = _bus_section(d, where)
-    exp = Experiment(path=path, name=str(d.get("name", path.stem)), rig_path=rig_path, rig_dict=rig_dict,
-                     controller_path=ctrl_path, law=law, laws=laws, model=model, hardware=hardware,
-                     trajectory=traj, run=run, bus=dict(bus), raw=d,
-                     limits=_limits(cdict, model.n, ctrl_path))
-    return exp
+    return kind.load(path, d, rig_dict, cdict, ctrl_path, rig_path, run, _bus_section(d, where))

@@ -161,8 +161,10 @@ def load_profile(config: str = CONFIG, law: str | None = None) -> Profile:
     from hil.config import load_experiment
     from hil.control_core import sensor_cycles
     exp = load_experiment(config)
-    if exp.kind != "tendon":
-        raise ConfigError(f"hil faults: {config} is a {exp.kind} experiment; the suite runs on a tendon rig")
+    if "faults" not in exp.kind.capabilities:
+        from hil.rigs import kinds_with
+        raise ConfigError(f"hil faults: {config} is a {exp.kind} experiment; the suite runs on a "
+                          f"{' or '.join(kinds_with('faults'))} rig")
     if law is not None:
         exp = exp.with_overrides(controller=law)
     if exp.run.pacing != "realtime":

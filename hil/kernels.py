@@ -21,7 +21,7 @@ KERNEL_MODULES = (
     "drivers.frames", "drivers.tendon_rig", "drivers.maglev",
     "virtual_rig.tendon_plant", "virtual_rig.maglev_plant", "virtual_rig.rig_core", "virtual_rig.tendon_rig",
     "virtual_rig.maglev_rig",
-    "hil.supervisor", "hil.control_core", "hil.maglev",
+    "hil.supervisor", "hil.control_core", "hil.rigs.maglev",
 )
 
 

@@ -90,8 +90,10 @@ def rightmost(A: np.ndarray, scale: np.ndarray, groups) -> tuple[complex, dict]:
 def modes_along(exp, until_s: float, every_s: float, law_name: str | None = None):
     """Integrate the loop to until_s and return the frozen-time rightmost mode every every_s."""
     settings = ContinuousSettings.from_dict(exp.raw.get("continuous"), f"{exp.path}.continuous")
-    if exp.kind != "tendon":
-        raise ConfigError(f"{exp.path}: the linearisation covers the tendon rigs' continuous loops only")
+    if "continuous" not in exp.kind.capabilities:
+        from hil.rigs import kinds_with
+        raise ConfigError(f"{exp.path}: the linearisation covers the continuous loops of the "
+                          f"{' and '.join(kinds_with('continuous'))} rigs only")
     law = exp.make_law(law_name)
     if not isinstance(law, ContinuousLaw):
         raise ConfigError(f"law {law.registry_name!r} has no continuous-time form to linearise "

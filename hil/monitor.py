@@ -48,23 +48,6 @@ class MonitorError(NodeError):
     """A monitor that cannot run (no such log, a bus that cannot be opened)."""
 
 
-def _names_of(exp) -> dict:
-    """The per-period columns of this rig kind, in order."""
-    if exp.kind == "maglev":
-        return {"t": "s", "z": "mm", "z_d": "mm", "e": "mm", "i_c": "A", "v": "V"}
-    n, m = exp.model.n, exp.model.m
-    cols = {"t": "s"}
-    for i in range(n):
-        cols[f"q{i + 1}"] = "deg"
-        cols[f"qd{i + 1}"] = "deg"
-        cols[f"e{i + 1}"] = "deg"
-    for j in range(m):
-        cols[f"f{j + 1}"] = "N"
-        cols[f"i{j + 1}"] = "A"
-        cols[f"th{j + 1}"] = "deg"
-    return cols
-
-
 class MonitorModel:
     """Frames in, per-period rows and a status out. Thread-safe: `feed` from a reader
     thread, `rows_since` / `status` from the page's callbacks."""
@@ -93,7 +76,8 @@ class MonitorModel:
         self.codec = exp.controller_codec()
         self.frames = self.codec.frames
         self.classifier = FrameClassifier(self.frames, exp.step_limits(self.codec))
-        self.cols = _names_of(exp)
+        self.view = exp.kind.monitor_view(exp, self.codec)      # the kind's columns, scalings, figures
+        self.cols = self.view.cols
         self.window_s = float(window_s)
         self.every = max(1, int(round(1.0 / (plot_rate_hz * self.T)))) if plot_rate_hz > 0 else 1
         nominal, self.data_bitrate = bus_rates(exp, bitrate)
@@ -108,16 +92,6 @@ class MonitorModel:
         self.last_counter = None
         self.current: dict = {}          # signal name -> latest physical value of this period
         self.commands: dict = {}
-        self.traj = None
-        if self.kind == "tendon":
-            from drivers.channels import EncoderUnwrapper
-            self.unwrap = {sig: EncoderUnwrapper(self.codec.encoder.wire_bits)
-                           for _, sig in list(lay.links) + list(lay.motors)}
-            self.traj = exp.trajectory
-        else:
-            from models.maglev import GapTrajectory
-            self.traj = GapTrajectory.from_dict(exp.trajectory, "trajectory")
-            self.z0 = None
         # status
         self.frames_total = 0
         self.unknown = 0
@@ -132,25 +106,6 @@ class MonitorModel:
         self.wall_start = time.time()
 
     # ---------------------------------------------------------------- decoding
-    def _phys(self, name: str, sig: str, raw: int) -> float:
-        """A sensor or command signal's physical value, with the controller's scalings."""
-        c = self.codec
-        if self.kind == "maglev":
-            if sig == "Gap":
-                return c.gap.to_metres(raw) + c.l_pm
-            if sig == "Current":
-                return c.current.to_amps(raw)
-            if sig == "Voltage":
-                return c.amp.voltage(raw)[0]
-            return float(raw)
-        if sig in self.unwrap:
-            return c.encoder.to_rad(self.unwrap[sig].update(raw))
-        if sig.startswith("Tension_"):
-            return c.cells[int(sig.split("_")[1]) - 1].to_newton(raw)[0]
-        if sig.startswith("Current_"):
-            return c.amp.current(raw)[0]
-        return float(raw)
-
     def feed(self, msg: can.Message) -> None:
         with self.lock:
             self._feed(msg)
@@ -177,7 +132,7 @@ class MonitorModel:
             target = self.current if msg.arbitration_id in self.sensor_ids else self.commands
             for sig, raw in vals.items():
                 if sig not in ("CRC", "Counter"):
-                    target[sig] = self._phys(name, sig, raw)
+                    target[sig] = self.view.phys(name, sig, raw)
         elif name == "CTRL_Status":
             self.ctrl.update(state=CTRL_NAMES.get(vals["State"], str(vals["State"])),
                              fault=FAULT_NAMES.get(vals["Fault"], str(vals["Fault"])),
@@ -209,25 +164,7 @@ class MonitorModel:
         if self.k % self.every:
             return
         t = self.k * self.T
-        c, cmd = self.current, self.commands
-        if self.kind == "maglev":
-            z = c.get("Gap", float("nan"))
-            if self.z0 is None and math.isfinite(z):
-                self.z0 = z
-                self.traj.start_at(z)
-            zd = self.traj.eval(t)[0]
-            row = (t, z * 1e3, zd * 1e3, (zd - z) * 1e3, c.get("Current", float("nan")), cmd.get("Voltage", float("nan")))
-        else:
-            lay = self.codec.layout
-            qd = self.traj.eval(t, 0)[0]
-            row = [t]
-            for i, (_, sig) in enumerate(lay.links):
-                q = c.get(sig, float("nan"))
-                row += [math.degrees(q), math.degrees(qd[i]), math.degrees(qd[i] - q)]
-            for j in range(lay.m):
-                row += [c.get(lay.cells[j][1], float("nan")), cmd.get(lay.commands[j][1], float("nan")),
-                        math.degrees(c.get(lay.motors[j][1], float("nan")))]
-            row = tuple(row)
+        row = self.view.row(t, self.current, self.commands)
         self.seq += 1
         self.rows.append((self.seq, row))
 
@@ -269,7 +206,8 @@ class MonitorModel:
                             "p50_abs_dev_ms": float(np.percentile(np.abs(arr - self.T), 50) * 1e3),
                             "p99_abs_dev_ms": float(np.percentile(np.abs(arr - self.T), 99) * 1e3),
                             "max_abs_dev_ms": float(np.abs(arr - self.T).max() * 1e3)} if arr.size else None),
-                "period_s": self.T, "kind": self.kind, "last_frame_time": self.last_stamp,
+                "period_s": self.T, "kind": self.kind.name, "last_frame_time": self.last_stamp,
+                "rig_status_extra": list(self.view.rig_status_extra),
                 "reader_error": self.reader_error,
             }
 

@@ -20,7 +20,7 @@ import sys
 from bokeh.application import Application
 from bokeh.application.handlers.function import FunctionHandler
 from bokeh.layouts import column, row
-from bokeh.models import ColumnDataSource, Div, Range1d, Span
+from bokeh.models import ColumnDataSource, Div
 from bokeh.palettes import Category10_10
 from bokeh.plotting import figure
 from bokeh.server.server import Server
@@ -70,8 +70,8 @@ def status_html(s: dict) -> str:
     per = "; ".join(f"{m}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())) for m, c in sorted(s["by_message"].items()))
     rig_bits = (f'enabled {"".join(str(x) for x in rig["enabled"]) or "–"}, clamped {"".join(str(x) for x in rig["clamped"]) or "–"}, '
                 f'watchdog {"TRIPPED" if rig["watchdog"] else "ok"}, amplifier {"FAULT" if rig["amp_fault"] else "ok"}')
-    if s["kind"] == "maglev":
-        rig_bits += f', at magnet {rig["at_magnet"]}, on stop {rig["on_stop"]}'
+    for key in s.get("rig_status_extra", ()):
+        rig_bits += f', {key.replace("_", " ")} {rig[key]}'
     warn = f' style="color:{RED};font-weight:bold"'
     first = s.get("first_fault")
     if s.get("reader_error"):
@@ -100,42 +100,7 @@ def make_document(model, update_ms: int, title: str):
     def document(doc):
         src = ColumnDataSource({c: [] for c in cols}, name="monitor_data")
         status = Div(text=status_html(model.status()), name="status", sizing_mode="stretch_width")
-        figs = []
-        if model.kind == "maglev":
-            f1 = _fig("gap z and desired z_d", "mm")
-            _lines(f1, src, ["z", "z_d"], ["z", "z_d"], ["solid", "dashed"])
-            f2 = _fig("gap error e = z_d − z", "mm")
-            _lines(f2, src, ["e"], ["e"])
-            f3 = _fig("coil current i_c", "A")
-            _lines(f3, src, ["i_c"], ["i_c"])
-            f4 = _fig("commanded coil voltage", "V")
-            _lines(f4, src, ["v"], ["v"])
-            supply = exp.hardware.supply_v if hasattr(exp.hardware, "supply_v") else None
-            if supply:
-                for y in (supply, -supply):
-                    f4.add_layout(Span(location=y, dimension="width", line_color=RED, line_dash="dotted"))
-            figs = [f1, f2, f3, f4]
-        else:
-            n, m = exp.model.n, exp.model.m
-            f1 = _fig("link angles q and desired q_d", "deg")
-            _lines(f1, src, [c for i in range(n) for c in (f"q{i + 1}", f"qd{i + 1}")],
-                   [c for i in range(n) for c in (f"q{i + 1}", f"q_d{i + 1}")],
-                   [d for _ in range(n) for d in ("solid", "dashed")])
-            f2 = _fig("tracking error e = q_d − q", "deg")
-            _lines(f2, src, [f"e{i + 1}" for i in range(n)], [f"e{i + 1}" for i in range(n)])
-            f3 = _fig("tendon tensions (load cells) with the supervisor's limits", "N")
-            _lines(f3, src, [f"f{j + 1}" for j in range(m)], [f"f{j + 1}" for j in range(m)])
-            for y in (exp.limits.tension_slack_n, exp.limits.tension_max_n):
-                f3.add_layout(Span(location=y, dimension="width", line_color=RED, line_dash="dotted"))
-            f4 = _fig("commanded currents with the amplifier clamp", "A")
-            _lines(f4, src, [f"i{j + 1}" for j in range(m)], [f"i{j + 1}" for j in range(m)])
-            imax = exp.hardware.amplifier.i_max_a
-            for y in (imax, -imax):
-                f4.add_layout(Span(location=y, dimension="width", line_color=RED, line_dash="dotted"))
-            f4.y_range = Range1d(-1.1 * imax, 1.1 * imax)
-            f5 = _fig("motor angles", "deg")
-            _lines(f5, src, [f"th{j + 1}" for j in range(m)], [f"th{j + 1}" for j in range(m)])
-            figs = [f1, f2, f3, f4, f5]
+        figs = model.view.figures(src, _fig, _lines, exp)
         for f in figs[1:]:
             f.x_range = figs[0].x_range
         head = Div(text=f"<h2 style='margin:4px 0'>hil monitor: {html.escape(title)}</h2>"

@@ -139,7 +139,7 @@ def merge_node_outputs(exp, out: Path, bus_cfg: dict, plots: bool) -> dict:
         summary["rig"] = rig
         summary["deadline_misses"] = rig.get("missed_command_periods")
     truth_file = out / "rig_truth.npz"
-    if plots and exp.kind == "maglev" and truth_file.exists() and (out / "results.npz").exists():
+    if plots and exp.kind.plot_needs_truth and truth_file.exists() and (out / "results.npz").exists():
         import numpy as np
         # the parameter plot (Fig. 6.6) needs the rig's L(z(t)), B(z(t), i(t)): redrawn here
         exp.plot(out, dict(np.load(out / "results.npz")), f"{exp.name} / {exp.law} (bus, {exp.run.pacing})",

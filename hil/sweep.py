@@ -36,7 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from hil.sweep_run import LOWER_IS_WORSE, NUMERIC_EXCLUDE, metric_names, run_case, run_case_saved
-from hil.sweep_spec import Spec, _n_links, expand
+from hil.rigs import rig_kind
+from hil.sweep_spec import Spec, expand
 from models.validate import ConfigError
 from models.errors import NodeError
 
@@ -226,7 +227,7 @@ def run_sweep(spec: Spec, out: Path, *, scheduler: str | None = None, workers: i
 # --- results ------------------------------------------------------------------------------
 
 def _metric_keys(spec: Spec) -> list[str]:
-    return metric_names(spec.kind, _n_links(spec))
+    return metric_names(spec.kind, spec.base)
 
 
 def write_csv(path: Path, spec: Spec, rows: list[dict]) -> None:
@@ -247,7 +248,7 @@ def default_metric(spec: Spec) -> str:
         return spec.compare
     if spec.criterion:
         return spec.criterion["metric"]
-    return "rms_error_mm" if spec.kind == "maglev" else "rms_error_deg_max"
+    return rig_kind(spec.kind).default_metric
 
 
 def ok(m: dict) -> bool:
@@ -429,8 +430,7 @@ def plots(out: Path, spec: Spec, rows: list[dict]) -> list[Path]:
             plt.close(fig)
             paths.append(p)
     if spec.random_axes:
-        show = [k for k in (["rms_error_mm", "max_error_mm", "peak_voltage_v"] if spec.kind == "maglev" else
-                            ["rms_error_deg_max", "max_error_deg_max", "min_tension_n", "peak_torque_nm"])]
+        show = list(rig_kind(spec.kind).box_metrics)
         fig, axs = plt.subplots(1, len(show), figsize=(3.2 * len(show), 3.4))
         for ax, k in zip(np.atleast_1d(axs), show):
             data = [[r["metrics"][k] for r in rows if r["law"] == law and r["metrics"].get(k) is not None]

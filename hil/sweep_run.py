@@ -33,14 +33,10 @@ DIVERGED_FAULTS = ("law_nonfinite", "position_range")
 COMMON = ("fault", "diverged", "periods", "sim_s", "wall_s", "setup_s", "metrics_s", "error")
 
 
-def metric_names(kind: str, n_links: int) -> list[str]:
-    if kind == "maglev":
-        m = ["rms_error_mm", "max_error_mm", "peak_voltage_v", "peak_coil_current_a", "final_gap_mm",
-             "final_state", "ud_clipped", "ic_limited", "clamps"]
-    else:
-        m = [f"{w}_error_deg_{s}{i + 1}" for s in ("", "run_") for w in ("rms", "max") for i in range(n_links)]
-        m += ["rms_error_deg_max", "max_error_deg_max", "min_tension_n", "max_tension_n", "peak_torque_nm", "clamps"]
-    return m + list(COMMON)
+def metric_names(kind: str, base: dict) -> list[str]:
+    """Every metric of a case of rig kind `kind` (hil/rigs/), `base` the sweep's base experiment."""
+    from hil.rigs import rig_kind
+    return rig_kind(kind).sweep_metrics(base) + list(COMMON)
 
 
 # metrics where a smaller value is the worse one (the rest: larger is worse)
@@ -48,49 +44,10 @@ LOWER_IS_WORSE = {"min_tension_n"}
 NUMERIC_EXCLUDE = {"fault", "diverged", "error", "periods", "final_state"}
 
 
-def _f(x) -> float | None:
+def finite_or_none(x) -> float | None:
+    """x as a float, None when it is not finite (a JSON-ready metric)."""
     x = float(x)
     return x if math.isfinite(x) else None
-
-
-def _tendon_metrics(res: dict, settle_s: float, truth: dict) -> dict:
-    t, e = res["t"], np.degrees(res["e"])
-    n = e.shape[1] if e.ndim == 2 else 1
-    late = t >= settle_s
-    out = {}
-    for i in range(n):
-        ei = e[late, i] if late.any() else np.zeros(0)
-        out[f"rms_error_deg_{i + 1}"] = _f(np.sqrt(np.mean(ei ** 2))) if ei.size else None
-        out[f"max_error_deg_{i + 1}"] = _f(np.abs(ei).max()) if ei.size else None
-    for i in range(n):
-        ei = e[:, i]
-        out[f"rms_error_deg_run_{i + 1}"] = _f(np.sqrt(np.mean(ei ** 2))) if ei.size else None
-        out[f"max_error_deg_run_{i + 1}"] = _f(np.abs(ei).max()) if ei.size else None
-    rms = [out[f"rms_error_deg_{i + 1}"] for i in range(n)]
-    mx = [out[f"max_error_deg_{i + 1}"] for i in range(n)]
-    out["rms_error_deg_max"] = None if None in rms else max(rms)
-    out["max_error_deg_max"] = None if None in mx else max(mx)
-    ten, tau = res["tension"], res["tau"]
-    out["min_tension_n"] = _f(np.nanmin(ten)) if ten.size and np.isfinite(ten).any() else None
-    out["max_tension_n"] = _f(np.nanmax(ten)) if ten.size and np.isfinite(ten).any() else None
-    out["peak_torque_nm"] = _f(np.nanmax(np.abs(tau))) if tau.size and np.isfinite(tau).any() else None
-    finite = bool(np.isfinite(e).all() and all(np.isfinite(v).all() for k, v in truth.items()
-                                                if k in ("q", "qd", "theta", "theta_d")))
-    return out, finite
-
-
-def _maglev_metrics(res: dict, settle_s: float, truth: dict) -> dict:
-    t, e = res["t"], res["e"] * 1e3
-    late = t >= settle_s
-    el = e[late]
-    out = {"rms_error_mm": _f(np.sqrt(np.mean(el ** 2))) if el.size else None,
-           "max_error_mm": _f(np.abs(el).max()) if el.size else None,
-           "peak_voltage_v": _f(np.abs(res["v"]).max()) if res["v"].size else None,
-           "peak_coil_current_a": _f(np.abs(res["i_c"]).max()) if res["i_c"].size else None,
-           "final_gap_mm": None}                          # set from the plant in run_case
-    finite = bool(np.isfinite(e).all() and all(np.isfinite(np.asarray(v, dtype=float)).all()
-                                                for k, v in truth.items() if k != "t"))
-    return out, finite
 
 
 def run_case(case: dict) -> dict:
@@ -110,16 +67,7 @@ def run_case(case: dict) -> dict:
             rig, ctrl = run_offline(exp)
             t2 = time.perf_counter()
             res = ctrl.results()
-            truth = rig.truth()
-            fn = _maglev_metrics if case["kind"] == "maglev" else _tendon_metrics
-            m, finite = fn(res, float(case["settle_s"]), truth)
-        if case["kind"] == "maglev":
-            sat = ctrl.law.counts
-            m["ud_clipped"] = int(sat["ud_clipped_low"] + sat["ud_clipped_high"])
-            m["ic_limited"] = int(sat["ic_saturated"])
-            m["final_gap_mm"] = _f(rig.plant.x[0] * 1e3)      # the body's true gap, not the sensor's
-            m["final_state"] = ("at magnet" if rig.plant.at_magnet() else
-                                "on stop" if rig.plant.on_stop() else "levitating")
+            m, finite = exp.kind.case_metrics(res, float(case["settle_s"]), rig, ctrl)
         fault = ctrl.sup.fault
         m["clamps"] = int(sum(ctrl.summary()["clamp_counts"]))
         m["fault"] = fault

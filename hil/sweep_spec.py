@@ -50,6 +50,7 @@ import yaml
 
 from hil.config import (_with_overrides, experiment_from_dict, load_experiment_dict, load_yaml,
                         resolve_config_path)
+from hil.rigs import DEFAULT_KIND
 from models.validate import ConfigError
 
 SPEC_KEYS = {"description", "base", "duration_s", "settle_s", "pairing", "samples", "seed", "axes",
@@ -91,7 +92,7 @@ class Spec:
     criterion: dict | None = None
     compare: str | None = None
     description: str = ""
-    kind: str = "tendon"
+    kind: str = DEFAULT_KIND             # the base experiment's rig kind (hil/rigs/)
 
     @property
     def grid_axes(self) -> list[Axis]:
@@ -223,7 +224,7 @@ def load_spec(path: str | Path) -> Spec:
     if len(set(names)) != len(names):
         raise ConfigError(f"{w}.axes: axis names must be distinct, got {names}")
     spec = Spec(path=p.resolve(), base_path=base_path, base=base, axes=axes,
-                description=str(d.get("description", "")).strip(), kind=str(base.get("kind", "tendon")))
+                description=str(d.get("description", "")).strip(), kind=str(base.get("kind", DEFAULT_KIND)))
     spec.pairing = d.get("pairing", "product")
     if spec.pairing not in ("product", "zip"):
         raise ConfigError(f"{w}.pairing: expected product or zip, got {spec.pairing!r}")
@@ -261,17 +262,11 @@ def load_spec(path: str | Path) -> Spec:
         raise ConfigError(f"{w}.compare: expected a metric name")
     spec.compare = cmp_
     from hil.sweep_run import metric_names
-    known = metric_names(spec.kind, _n_links(spec))
+    known = metric_names(spec.kind, spec.base)
     for what, m in (("criterion.metric", (spec.criterion or {}).get("metric")), ("compare", spec.compare)):
         if m is not None and m not in known:
             raise ConfigError(f"{w}.{what}: unknown metric {m!r} (known: {', '.join(known)})")
     return spec
-
-
-def _n_links(spec: Spec) -> int:
-    if spec.kind == "maglev":
-        return 1
-    return len(spec.base.get("trajectory", {}).get("links", [])) or 1
 
 
 # --- the base's resolved view: what a dotted key refers to ------------------------------------

@@ -50,11 +50,10 @@ def node_bus(args, exp) -> dict:
     return for_experiment(explicit_bus(args) or resolve_auto(exp.bus), exp.bus)
 
 
-def tendon_only(exp, command: str):
-    """The experiment, if it is a tendon rig (the commands written for its frames and models)."""
-    if exp.kind != "tendon":
-        raise ConfigError(f"hil {command}: {exp.path.name} is a {exp.kind} experiment; "
-                          f"`hil {command}` works on the tendon rigs only")
+def with_capability(exp, capability: str, command: str):
+    """The experiment, if its rig kind has `capability` (e.g. `hil analyze` needs "analyze");
+    else one ConfigError line naming the kinds that have it."""
+    exp.kind.require(capability, f"hil {command}", exp.path)
     return exp
 
 

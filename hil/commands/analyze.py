@@ -1,7 +1,7 @@
 """`hil analyze`: eigenvalues of the sampled closed loop (hil/analyze.py)."""
 from __future__ import annotations
 
-from hil.commands._options import tendon_only
+from hil.commands._options import with_capability
 from hil.config import load_experiment
 from models.validate import ConfigError
 
@@ -27,7 +27,7 @@ def run(args) -> int:
 
     from hil.analyze import analyze, format_report, freeze_adaptation
 
-    exp = tendon_only(load_experiment(args.config).with_overrides(controller=args.controller), "analyze")
+    exp = with_capability(load_experiment(args.config).with_overrides(controller=args.controller), "analyze", "analyze")
     if args.delay is not None:
         exp.run.command_delay_periods = args.delay
     if args.period is not None:

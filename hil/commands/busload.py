@@ -22,8 +22,7 @@ def run(args) -> int:
     exp = load_experiment(args.config)
     nominal, data = bus_rates(exp, args.bitrate)
     rows, frac = experiment_busload(exp, nominal)
-    what = (f"n = {exp.model.n} links, m = {exp.model.m} motors" if exp.kind == "tendon"
-            else "gap + coil-current sensors, coil-voltage command")
+    what = exp.kind.describe(exp)
     rates = (f"CAN FD {nominal / 1e6:g}/{data / 1e6:g} Mbit/s (nominal/data, bit-rate switching)" if exp.fd
              else f"{nominal / 1e6:g} Mbit/s")
     print(f"{exp.name}: {what}, {1 / exp.run.period_s:g} Hz, {rates}, worst-case bit stuffing")

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from hil.commands._options import read_log_checked, tendon_only
+from hil.commands._options import read_log_checked, with_capability
 from hil.config import load_experiment
 from models.validate import ConfigError
 
@@ -31,7 +31,7 @@ def run(args) -> int:
         plot_calibration,
     )
 
-    exp = tendon_only(load_experiment(args.config), "calibrate")
+    exp = with_capability(load_experiment(args.config), "calibrate", "calibrate")
     out = Path(args.out)
     if out.suffix.lower() not in (".yaml", ".yml"):
         raise ConfigError(f"--out {out}: expected a .yaml file name (the PNG goes beside it)")

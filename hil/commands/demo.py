@@ -52,7 +52,7 @@ def run(args) -> int:
     mag = None
     if args.maglev != "none":
         mag = load_experiment(args.maglev)
-        if mag.kind != "maglev":
+        if mag.kind is exp.kind:                 # the Ch.6 rig beside the tendon laws: another kind
             raise ConfigError(f"--maglev {args.maglev}: not a maglev experiment (kind {mag.kind})")
         runs.append((mag.name, args.maglev, mag.law))
         print(f"[demo] and the Ch.6 maglev {mag.name} ({mag.law}), {args.duration:g} s, the same way", flush=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hil.commands._options import read_log_checked, tendon_only
+from hil.commands._options import read_log_checked, with_capability
 from hil.config import load_experiment
 
 
@@ -24,7 +24,7 @@ def run(args) -> int:
     from hil.replay import replay
     from hil.results import write_results
 
-    exp = tendon_only(load_experiment(args.config).with_overrides(controller=args.controller), "replay")
+    exp = with_capability(load_experiment(args.config).with_overrides(controller=args.controller), "replay", "replay")
     log, damaged = read_log_checked(args.log)
     rep, res = replay(log.frames, exp)
     rep.update({"log": str(args.log), "config": str(exp.path), "log_counts": log.counts})

@@ -27,7 +27,7 @@ def run(args) -> int:
 
     exp = experiment(args)
     out = Path(args.out)
-    if args.continuous and exp.kind != "tendon":
+    if args.continuous and "continuous" not in exp.kind.capabilities:
         raise ConfigError(f"--continuous: not available for the {exp.kind} rig (sampled runs only)")
     if args.continuous:
         if args.log:

@@ -1,5 +1,6 @@
-"""The maglev rig (Ch.6) in the hil layer: experiment loading (`kind: maglev`), the controller
-core (gap + coil-current frames in, coil-voltage frame out), results, plots (Figs. 6.2-6.6).
+"""The maglev rig (Ch.6) behind one `RigKind`: experiment loading (`kind: maglev`), the
+controller core (gap + coil-current frames in, coil-voltage frame out), results, plots
+(Figs. 6.2-6.6), sweep metrics and the monitor's view.
 
     name: maglev-zd1
     kind: maglev
@@ -13,16 +14,18 @@ core (gap + coil-current frames in, coil-voltage frame out), results, plots (Fig
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from controllers.maglev import (MAGLEV_REGISTRY, MaglevMeasurement, MaglevModel)
+from controllers.maglev import (MaglevMeasurement, MaglevModel)
 from drivers.maglev import CurrentSensor, GapSensor, MaglevCodec, MaglevSensorAssembler, VoltageAmplifier
 from hil.control_core import ControllerCoreBase
+from hil.rigs import MonitorView, RigKind
 from models.maglev import GapTrajectory
-from models.validate import ConfigError, as_float, no_extra_keys, require
+from models.validate import as_float, no_extra_keys, require
 
 SETTLED_AFTER_S = 5.0          # the issue's "after 5 s" figures
 
@@ -210,21 +213,141 @@ def plot_maglev(out: Path, res: dict, title: str, truth: dict | None = None,
     return paths
 
 
-def load_maglev_experiment(path: Path, d: dict, rig_dict: dict, cdict: dict, ctrl_path: Path,
-                           rig_path: Path, run, bus: dict):
-    """The maglev side of hil.config.load_experiment (the files are read and merged there)."""
-    from hil.config import MaglevExperiment, _limits
-    where = str(path)
-    no_extra_keys(cdict, {"description", "model", "hardware", "laws", "limits"}, str(ctrl_path))
-    model = MaglevModel.from_dict(require(cdict, "model", str(ctrl_path), dict), f"{ctrl_path}.model")
-    hardware = MaglevHardware.from_dict(cdict.get("hardware", {}) or {}, f"{ctrl_path}.hardware")
-    laws = require(cdict, "laws", str(ctrl_path), dict)
-    law = require(d, "controller", where, str)
-    if law not in MAGLEV_REGISTRY:
-        raise ConfigError(f"{where}.controller: unknown maglev law {law!r} (known: {sorted(MAGLEV_REGISTRY)})")
-    traj = require(d, "trajectory", where, dict)
-    GapTrajectory.from_dict(traj, f"{where}.trajectory")          # validated now, built per law
-    return MaglevExperiment(path=path, name=str(d.get("name", path.stem)), rig_path=rig_path, rig_dict=rig_dict,
-                            controller_path=ctrl_path, law=law, laws=laws, model=model, hardware=hardware,
-                            trajectory=copy.deepcopy(traj), run=run, bus=dict(bus), raw=d,
-                            limits=_limits(cdict, 1, ctrl_path))
+class MaglevKind(RigKind):
+    """`kind: maglev` (Ch.6): model a MaglevModel, hardware a MaglevHardware, trajectory the
+    validated trajectory mapping (each law gets its own GapTrajectory: the start gap is set at
+    reset)."""
+
+    name = "maglev"
+    law_label = "maglev law"
+    dbc_names = ("maglev", "maglev_fd")
+    capabilities = frozenset({"sweep"})
+    plot_needs_truth = True            # the parameter plot (Fig. 6.6) needs the rig's L(z(t)), B(z(t), i(t))
+    default_metric = "rms_error_mm"
+    box_metrics = ("rms_error_mm", "max_error_mm", "peak_voltage_v")
+
+    def load(self, path, d, rig_dict, cdict, ctrl_path, rig_path, run, bus):
+        from hil.config import Experiment, limits_of
+        where = str(path)
+        no_extra_keys(cdict, {"description", "model", "hardware", "laws", "limits"}, str(ctrl_path))
+        model = MaglevModel.from_dict(require(cdict, "model", str(ctrl_path), dict), f"{ctrl_path}.model")
+        hardware = MaglevHardware.from_dict(cdict.get("hardware", {}) or {}, f"{ctrl_path}.hardware")
+        laws = require(cdict, "laws", str(ctrl_path), dict)
+        law = self.check_law(require(d, "controller", where, str), f"{where}.controller")
+        traj = require(d, "trajectory", where, dict)
+        GapTrajectory.from_dict(traj, f"{where}.trajectory")          # validated now, built per law
+        return Experiment(path=path, kind=self, name=str(d.get("name", path.stem)), rig_path=rig_path,
+                          rig_dict=rig_dict, controller_path=ctrl_path, law=law, laws=laws, model=model,
+                          hardware=hardware, trajectory=copy.deepcopy(traj), run=run, bus=dict(bus), raw=d,
+                          limits=limits_of(cdict, 1, ctrl_path))
+
+    def rig_params(self, exp):
+        from virtual_rig.maglev_plant import MaglevRigParams
+        return MaglevRigParams.from_dict(exp.rig_dict, where=str(exp.rig_path))
+
+    def make_rig_core(self, exp):
+        from virtual_rig.maglev_rig import MaglevRigCore
+        return MaglevRigCore(self.rig_params(exp), exp.run.period_s, delay_periods=exp.run.command_delay_periods,
+                             watchdog_s=exp.run.watchdog_s, lockstep=exp.run.pacing == "lockstep",
+                             dbc=exp.dbc_name)
+
+    def controller_codec(self, exp, channel=None):
+        hw = exp.hardware
+        return MaglevCodec(hw.gap, hw.current, hw.amplifier, exp.model.l_pm_m, channel=channel, dbc=exp.dbc_name)
+
+    def make_law(self, exp, law):
+        from controllers.base import make_law
+        traj = GapTrajectory.from_dict(exp.trajectory, f"{exp.path}.trajectory")
+        return make_law(law, self.name, exp.model, exp.gains(law), traj, exp.run.period_s,
+                        where=f"{exp.controller_path}: laws.{law}", base_dir=exp.controller_path.parent)
+
+    def make_controller_core(self, exp, law=None):
+        codec = self.controller_codec(exp)
+        return MaglevControllerCore(exp.make_law(law), codec, exp.run.period_s, exp.supervisor(codec),
+                                    self.step_limits(exp, codec))
+
+    def step_limits(self, exp, codec):
+        return {codec._where["Gap"]: (math.ceil(exp.limits.max_gap_speed_m_s * exp.run.period_s
+                                                / codec.gap.lsb_m) + 1, None)}
+
+    def summary_line(self, s):
+        return summary_line(s)
+
+    def plot(self, exp, out, res, title, truth=None):
+        return plot_maglev(out, res, title, truth, exp.model)
+
+    def describe(self, exp):
+        return "gap + coil-current sensors, coil-voltage command"
+
+    def sweep_metrics(self, base):
+        return ["rms_error_mm", "max_error_mm", "peak_voltage_v", "peak_coil_current_a", "final_gap_mm",
+                "final_state", "ud_clipped", "ic_limited", "clamps"]
+
+    def case_metrics(self, res, settle_s, rig, ctrl):
+        from hil.sweep_run import finite_or_none as _f
+        truth = rig.truth()
+        t, e = res["t"], res["e"] * 1e3
+        el = e[t >= settle_s]
+        out = {"rms_error_mm": _f(np.sqrt(np.mean(el ** 2))) if el.size else None,
+               "max_error_mm": _f(np.abs(el).max()) if el.size else None,
+               "peak_voltage_v": _f(np.abs(res["v"]).max()) if res["v"].size else None,
+               "peak_coil_current_a": _f(np.abs(res["i_c"]).max()) if res["i_c"].size else None}
+        finite = bool(np.isfinite(e).all() and all(np.isfinite(np.asarray(v, dtype=float)).all()
+                                                    for k, v in truth.items() if k != "t"))
+        sat = ctrl.law.counts
+        out["ud_clipped"] = int(sat["ud_clipped_low"] + sat["ud_clipped_high"])
+        out["ic_limited"] = int(sat["ic_saturated"])
+        out["final_gap_mm"] = _f(rig.plant.x[0] * 1e3)      # the body's true gap, not the sensor's
+        out["final_state"] = ("at magnet" if rig.plant.at_magnet() else
+                              "on stop" if rig.plant.on_stop() else "levitating")
+        return out, finite
+
+    def monitor_view(self, exp, codec):
+        return MaglevMonitorView(exp, codec)
+
+
+class MaglevMonitorView(MonitorView):
+    """The gap z, its reference z_d and error [mm], the coil current [A] and voltage [V]."""
+
+    cols = {"t": "s", "z": "mm", "z_d": "mm", "e": "mm", "i_c": "A", "v": "V"}
+    rig_status_extra = ("at_magnet", "on_stop")
+
+    def __init__(self, exp, codec):
+        self.codec = codec
+        self.traj = GapTrajectory.from_dict(exp.trajectory, "trajectory")
+        self.z0 = None
+
+    def phys(self, message, sig, raw):
+        c = self.codec
+        if sig == "Gap":
+            return c.gap.to_metres(raw) + c.l_pm
+        if sig == "Current":
+            return c.current.to_amps(raw)
+        if sig == "Voltage":
+            return c.amp.voltage(raw)[0]
+        return float(raw)
+
+    def row(self, t, current, commands):
+        nan = float("nan")
+        z = current.get("Gap", nan)
+        if self.z0 is None and math.isfinite(z):
+            self.z0 = z
+            self.traj.start_at(z)
+        zd = self.traj.eval(t)[0]
+        return (t, z * 1e3, zd * 1e3, (zd - z) * 1e3, current.get("Current", nan), commands.get("Voltage", nan))
+
+    def figures(self, src, fig, lines, exp):
+        from bokeh.models import Span
+
+        from hil.monitor_page import RED
+        f1 = fig("gap z and desired z_d", "mm")
+        lines(f1, src, ["z", "z_d"], ["z", "z_d"], ["solid", "dashed"])
+        f2 = fig("gap error e = z_d − z", "mm")
+        lines(f2, src, ["e"], ["e"])
+        f3 = fig("coil current i_c", "A")
+        lines(f3, src, ["i_c"], ["i_c"])
+        f4 = fig("commanded coil voltage", "V")
+        lines(f4, src, ["v"], ["v"])
+        for y in (exp.hardware.amplifier.supply_v, -exp.hardware.amplifier.supply_v):
+            f4.add_layout(Span(location=y, dimension="width", line_color=RED, line_dash="dotted"))
+        return [f1, f2, f3, f4]
