@@ -49,9 +49,9 @@ LIMIT_ROWS = {"nothing": {}, "f_max 60 N": {"f_max": 60.0},
 def run_one(job):
     config, law, period, duration, *gains = job
     exp = load_experiment(config).with_overrides(controller=law, duration=duration)
-    exp.run.period_s = period
+    exp = exp.with_run(period_s=period)
     if gains and gains[0]:
-        exp.raw = dict(exp.raw, gains=gains[0])
+        exp = exp.replace(raw=dict(exp.raw, gains=gains[0]))
     rig, ctrl = run_offline(exp)
     res = ctrl.results()
     e = np.degrees(res["e"])

@@ -208,8 +208,9 @@ def main() -> int:
             per = sum(s["timing"]["periods"] - s["timing"]["skipped_start_periods"] for s in got)
             miss = sum(s["timing"]["deadline_misses"] for s in got)
             p99 = [s["timing"]["round_trip_us"].get("p99", float("nan")) for s in got]
+            ends = ", ".join(str(s.get("ended", "?")).removeprefix("fault: ").split(":")[0] for s in got if s["exit"])
             print(f"  {variant or 'no monitor'}: {len(got)} runs, {sum(s['exit'] == 0 for s in got)} exit 0 "
-                  f"(the others ended on {', '.join(str(s.get('ended', '?')).removeprefix('fault: ').split(':')[0] for s in got if s['exit']) or 'nothing'}); "
+                  f"(the others ended on {ends or 'nothing'}); "
                   f"{miss} of {per} deadlines missed ({100 * miss / max(per, 1):.3f} %); round trip p99 per run "
                   f"{', '.join(f'{x:.0f}' for x in p99)} us")
     print("goals (issue 16): >= 99.9 % deadlines met; round trip p99 <= 300 us, p99.9 <= 1000 us; exit 0")

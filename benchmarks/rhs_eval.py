@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     cols = bl.columns(measure, Path(__file__).resolve(), [args.evals], [max(200, args.evals // 20)],
                       args.reference, args.baseline)
-    print(f"closed-loop right-hand side (plant + law), us per evaluation (median / p99)")
+    print("closed-loop right-hand side (plant + law), us per evaluation (median / p99)")
     head = f"{'config':32s} {'law':14s} {'states':>6s} " + " ".join(f"{c:>20s}" for c in cols)
     print(head + "  ratios")
     for cfg, law in CASES:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -42,9 +42,9 @@ def make_law(name: str, kind: str, model, gains: dict, trajectory, period_s: flo
     """The one factory of every kind's laws: law `name` of rig kind `kind` from its model
     estimates, gains, trajectory and period (`where` names the gains in error messages,
     `base_dir` is where the law's files, e.g. a replay table, are found)."""
-    cls = REGISTRY.get(name)
+    cls: Any = REGISTRY.get(name)
     if cls is None or cls.rig_kind != kind:
-        known = sorted(k for k, v in REGISTRY.items() if v.rig_kind == kind)
+        known = sorted(k for k, v in REGISTRY.items() if getattr(v, "rig_kind", None) == kind)
         raise ConfigError(f"controller: unknown law {name!r} for the {kind} rig (known: {known})")
     return cls.from_config(model, gains or {}, trajectory, period_s, where=where, base_dir=base_dir)
 
@@ -121,7 +121,7 @@ class ControllerModel:
                    bias_smoothing_n=width, null_vector=nv, phi_hat0=phi0, s2=s2, s3=s3)
 
     def need_tendon_curve(self, law: str) -> tuple[np.ndarray, np.ndarray]:
-        if self.s2 is None:
+        if self.s2 is None or self.s3 is None:
             raise ConfigError(f"law {law!r} needs model.tendon_curve (s2_n_per_m, s3_n_per_m3) "
                               f"in the controller file")
         return self.s2, self.s3

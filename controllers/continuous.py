@@ -126,6 +126,8 @@ class ContinuousLaw(Controller):
         return [(k, s.stop - s.start) for k, s in self.layout.slices.items()]
 
     def state_vector(self) -> np.ndarray:
+        if self.xc is None:
+            raise RuntimeError(f"{self.registry_name}: state_vector() before reset()")
         return self.xc.copy()
 
     def set_state_vector(self, x: np.ndarray) -> None:

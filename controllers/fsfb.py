@@ -658,7 +658,7 @@ def vm_times(lm, phi, q, v, w):
 def _warm():
     """The law's kernels on float64 and complex128 (synthetic 2-link, 6-tendon arrays of the
     types FSFB passes)."""
-    n, m, p = 2, 6, 5
+    n, m = 2, 6
     f = np.ones
     mdl = (1, np.full((m, n), 0.1), np.full((m, n), 0.01), f(m), f(m) * 1e3, f(m) * 1e6,
            np.array([10.0, 1.0, 0.2]), f(m))

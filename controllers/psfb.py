@@ -28,6 +28,8 @@ branch (a slack tendon, f = 0, gives l = 0, where G = s2 > 0 keeps Lambda finite
 """
 from __future__ import annotations
 
+import abc
+
 import numpy as np
 
 from controllers.base import register
@@ -55,6 +57,14 @@ class AdaptiveLinkLaw(ContinuousLaw):
     Subclasses put w, I1, I2 in their layout and call declare_link_filter()."""
 
     matrix_ks = False       # the sampled psfb accepts an n x n K_s (docs/psfb_sampled.md, Sec. 5)
+    # the packed arguments of the fused kernels, built by each subclass's _kernel_args()
+    _pack: Pack
+    _opack: Pack
+    _xdot: np.ndarray
+
+    @abc.abstractmethod
+    def _kernel_args(self) -> None:
+        """Build _pack, _opack and _xdot once (each subclass knows its kernels' arguments)."""
 
     def __init__(self, model, gains, trajectory, period_s, base_dir=None):
         super().__init__(model, gains, trajectory, period_s, base_dir=base_dir)
@@ -351,7 +361,7 @@ def psfb_gain_conditions(law: PSFB, rig) -> list[str]:
     if margin > 0:
         kn = 5.0 / (4.0 * margin)
         plant = TendonPlant(rig)
-        from hil.continuous import measure
+        from virtual_rig.tendon_plant import measure
         x0 = plant.initial_state()
         meas = measure(plant, 0.0, x0)
         xc = law.initial_state(0.0, meas)

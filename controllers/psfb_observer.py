@@ -299,7 +299,8 @@ def obs_x2d_l_jacobian_ws(lk, bias, nb, jj, ra, s2, s3, lp, d, e, ef, phr, l, fu
 @kernel
 def obs_eval(t, tp, xc, q, ft, yd0e0, lk, bias, nb, jj, ra, s2, s3, lp, u, outs, xdot):
     """Everything PSFBObserver computes at time t (module docstring) from the trajectory
-    rows d = [q_d .. q_d^(4)] (sine_ramp_rows, tp: Trajectory.params()), x_c = [w, I_1, I_2, x2_hat] and the measured (q, f_t): the
+    rows d = [q_d .. q_d^(4)] (sine_ramp_rows, tp: Trajectory.params()), x_c = [w, I_1, I_2, x2_hat]
+    and the measured (q, f_t): the
     signals into the flat buffer outs (obs_out_views: e, ef, phr, yd, ydd, l, x2d, eta_f, g,
     omega0, kf, f_d, x2d_known, omega6, omega7, eta_b, obs0, omega5, kb, tau) and x_c' into xdot, with the applied torque
     u in (3.83) (u of size 0: u = tau). X_0, X_eta, X_l by complex steps of obs_first_step."""

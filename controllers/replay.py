@@ -21,7 +21,7 @@ from models.validate import ConfigError, require
 def load_torque_table(path: Path, m: int) -> tuple[np.ndarray, np.ndarray]:
     if not path.is_file():
         raise ConfigError(f"gains.replay.table: file not found: {path}")
-    rows = []
+    rows: list[list[float]] = []
     with path.open(newline="") as fh:
         for lineno, row in enumerate(csv.reader(fh), start=1):
             if not row or row[0].strip().startswith("#"):

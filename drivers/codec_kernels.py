@@ -263,8 +263,12 @@ def cantools_profile2_crc(payload: bytes, msg, data_ids) -> int:
     from cantools.autosar.end_to_end import compute_profile2_crc
     e2e = msg.autosar.e2e if msg.autosar is not None else None
     if e2e is not None and e2e.data_ids is not None and len(e2e.data_ids) == N_IDS:
-        return compute_profile2_crc(payload, msg)
-    return compute_profile2_crc(payload, int(data_ids[payload[1] & 0xF]))
+        crc = compute_profile2_crc(payload, msg)
+    else:
+        crc = compute_profile2_crc(payload, int(data_ids[payload[1] & 0xF]))
+    if crc is None:                       # cantools: a payload too short for the profile
+        raise ValueError(f"{msg.name}: payload of {len(payload)} bytes has no profile-2 CRC")
+    return crc
 
 
 def check_against_cantools(mi, msg, data_ids, lay, glob, maxsig, samples: int = 48, seed: int = 16) -> str | None:

@@ -46,6 +46,7 @@ import numpy as np
 from cantools.autosar.end_to_end import compute_profile2_crc
 
 from drivers import codec_kernels as ck
+from drivers.codes import check_dbc
 from models.jit import kernel, register_warmup
 
 
@@ -65,17 +66,22 @@ class Profile2Crc:
                         for p, d in (([0, 1, 2, 3, 4, 5, 6, 7], 0x11), ([255] * 8, 0xFE), ([0x5A, 0xA5], 0),
                                      (list(range(40, 48)), 0x80)))
 
-    def compute(self, payload: bytes, data_id: int) -> int:
+    def compute(self, payload: bytes | bytearray, data_id: int) -> int:
         t = self.table
         crc = self.init
         for b in payload[1:]:
             crc = t[crc ^ b]
         return t[crc ^ data_id] ^ self.xorout
 
-    def __call__(self, payload: bytes, data_id) -> int:
+    def __call__(self, payload: bytes | bytearray, data_id) -> int:
         if not isinstance(data_id, (int, np.integer)):
             data_id = data_id[payload[1] & 0xF if len(payload) > 1 else 0]
-        return self.compute(payload, data_id) if self.fast else compute_profile2_crc(payload, data_id)
+        if self.fast:
+            return self.compute(payload, data_id)
+        crc = compute_profile2_crc(bytes(payload), data_id)
+        if crc is None:                   # cantools: a payload too short for the profile
+            raise ValueError(f"payload of {len(payload)} bytes has no profile-2 CRC")
+        return crc
 
 
 PROFILE2_CRC = Profile2Crc()
@@ -148,6 +154,8 @@ def _attach_e2e(msg) -> None:
 @lru_cache(maxsize=None)
 def load_database(name: str) -> cantools.database.can.Database:
     db = cantools.database.load_file(str(dbc_path(name)), strict=True)
+    assert isinstance(db, cantools.database.can.Database)          # a .dbc file is a CAN database
+    check_dbc(db, dbc_path(name).name)          # its VAL_ tables equal drivers/codes.py's IntEnums
     for m in db.messages:
         _attach_e2e(m)
     return db
@@ -226,6 +234,8 @@ class MessageCodec:
 
     def data_id_for(self, counter: int) -> int:
         """The data id of a frame with this alive counter: DataIDList[counter & 0xF]."""
+        if self.data_ids is None:
+            raise ValueError(f"{self.name}: no E2E data ids (not an E2E-protected message)")
         return self.data_ids[counter & 0xF]
 
     def crc(self, payload: bytes) -> int:
@@ -265,12 +275,13 @@ class MessageCodec:
             return Decoded(self.name, "dlc", -1, {})
         if self.e2e and data[0] != PROFILE2_CRC(data, self.data_ids):
             return Decoded(self.name, "crc", data[1] & 0xF, {})
+        vals: dict
         if self.compiled:
-            vals = np.zeros_like(self.raw)
-            ck.unpack(self.mi, bytes(data), vals, self.lay)
-            vals = {n: int(vals[i]) for i, n in enumerate(self.signal_names)}
+            raw = np.zeros_like(self.raw)
+            ck.unpack(self.mi, bytes(data), raw, self.lay)
+            vals = {n: int(raw[i]) for i, n in enumerate(self.signal_names)}
         else:
-            vals = self.msg.decode(data, decode_choices=False, scaling=False)
+            vals = dict(self.msg.decode(data, decode_choices=False, scaling=False))
         return Decoded(self.name, "ok", int(vals.get("Counter", 0)), vals)
 
 
@@ -432,6 +443,7 @@ class SetAssembler:
         if status != "ok":
             self.count(_STATUS.index(status))
             return False
+        assert self.frames is not None             # a set bound to no FrameSet collects nothing
         codec = self.frames[name]
         row = self.vals[codec.mi]
         for sig, v in values.items():
@@ -451,8 +463,8 @@ class FrameClassifier:
     repeated      same alive counter as this message's previous frame with a valid CRC
     out_of_range  a signal's physical value outside its DBC [min|max]
     implausible   a signal moved more than `step_limits[(message, signal)]` raw counts per
-                  period (times the counter distance) since this message's last accepted frame (e.g. an encoder jump no motor can make
-                  in one period); `wrap_bits` for counters that wrap on the wire
+                  period (times the counter distance) since this message's last accepted frame
+                  (e.g. an encoder jump no motor can make in one period); `wrap_bits` for counters that wrap on the wire
     ok            everything else
     `lost` adds (counter gap - 1) whenever a frame with a valid CRC skips counters of its
     message: frames never received (or received with a broken CRC).
@@ -463,7 +475,7 @@ class FrameClassifier:
     arrays: `classify_frame(id, data) -> (class code, message index)` is the nodes' call
     (values in `values[mi]`), `classify` the dict/Decoded one."""
 
-    def __init__(self, frames: FrameSet, step_limits: dict | None = None, ignore: set[int] = frozenset()):
+    def __init__(self, frames: FrameSet, step_limits: dict | None = None, ignore: frozenset[int] | set[int] = frozenset()):
         self.frames = frames
         self.step_limits = dict(step_limits or {})          # (msg, sig) -> (max_delta_raw, wrap_bits|None)
         self.ignore = set(ignore)
@@ -514,7 +526,7 @@ class FrameClassifier:
             return ck.C_UNKNOWN, -1
         if self._fallback and self.st[mi, ck.ST_PRE] and len(data) == self.frames.by_index[mi].length:
             codec = self.frames.by_index[mi]
-            vals = codec.msg.decode(bytes(data), decode_choices=False, scaling=False)
+            vals: dict = codec.msg.decode(bytes(data), decode_choices=False, scaling=False)    # type: ignore[assignment]
             for i, n in enumerate(codec.signal_names):
                 self.values[mi, i] = int(vals[n])
         cls = ck.classify(mi, data, self.lay, self.flt, self.glob, self.st, self.cnt)

@@ -13,7 +13,7 @@ import math
 import can
 import numpy as np
 
-from drivers.channels import Amplifier, Encoder, EncoderUnwrapper, LoadCell
+from drivers.channels import Amplifier, Encoder, LoadCell
 from drivers import codec_kernels as ck
 from drivers.frames import FrameSet, SetAssembler
 from models.jit import kernel, register_warmup
@@ -316,6 +316,7 @@ def _warm_up() -> None:
     asm = SensorAssembler(codec)
     for f in codec.sensor_messages(1, np.zeros(2), np.zeros(4), np.ones(4)):
         d = codec.frames.decode(f.arbitration_id, bytes(f.data))
+        assert d is not None                      # our own frame: its id is in the DBC
         asm.feed(d.name, d.status, d.counter, d.values)
     # the nodes' layout: values bound to a classifier's rows (a non-contiguous view)
     asm.bind(FrameClassifier(codec.frames))

@@ -58,10 +58,10 @@ class Mode:
 
 class SampledLoop:
     def __init__(self, exp: Experiment, law_name: str | None = None, period_s: float | None = None):
-        self.exp = exp
         self.T = float(period_s or exp.run.period_s)
         if period_s is not None:
-            exp.run.period_s = self.T
+            exp = exp.with_run(period_s=self.T)
+        self.exp = exp
         self.params = exp.rig_params()
         self.plant = TendonPlant(self.params)
         self.law = exp.make_law(law_name)
@@ -146,9 +146,8 @@ def freeze_adaptation(exp: Experiment, law_name: str | None = None) -> Experimen
     adaptive loop itself shows slow real modes near 1 that describe the estimates drifting
     along the trajectory, not a loop leaving the unit circle (docs/psfb_sampled.md, Sec. 4)."""
     law = law_name or exp.law
-    exp.laws = dict(exp.laws)
-    exp.laws[law] = {k: (0.0 if k.startswith("Gamma") else v) for k, v in exp.gains(law).items()}
-    return exp
+    return exp.replace(laws={**exp.laws, law: {k: (0.0 if k.startswith("Gamma") else v)
+                                                for k, v in exp.gains(law).items()}})
 
 
 def analyze(exp: Experiment, t_lin: float = 0.0, law_name: str | None = None,

@@ -22,6 +22,7 @@ the experiment files shipped in configs/ (works from a wheel too).
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -68,7 +69,7 @@ def load_yaml(path: Path) -> dict:
     return data
 
 
-@dataclass
+@dataclass(frozen=True)
 class RealtimeSettings:
     """run.realtime: what drivers/realtime.py asks the kernel for (pacing: realtime only)."""
 
@@ -87,35 +88,35 @@ class RealtimeSettings:
     @classmethod
     def from_dict(cls, d: dict, where: str = "run.realtime") -> "RealtimeSettings":
         no_extra_keys(d, set(cls.__dataclass_fields__), where)
-        out = cls()
+        kw: dict = {}
         if "mode" in d:
             if d["mode"] not in ("tuned", "plain"):
                 raise ConfigError(f"{where}.mode: expected tuned or plain, got {d['mode']!r}")
-            out.mode = d["mode"]
+            kw["mode"] = d["mode"]
         if "priority" in d:
-            out.priority = int(as_float(d["priority"], f"{where}.priority", nonneg=True))
-            if out.priority > 99:
-                raise ConfigError(f"{where}.priority: SCHED_FIFO priorities are 1..99, got {out.priority}")
+            kw["priority"] = int(as_float(d["priority"], f"{where}.priority", nonneg=True))
+            if kw["priority"] > 99:
+                raise ConfigError(f"{where}.priority: SCHED_FIFO priorities are 1..99, got {kw['priority']}")
         if d.get("cpu") is not None:
-            out.cpu = int(as_float(d["cpu"], f"{where}.cpu", nonneg=True))
+            kw["cpu"] = int(as_float(d["cpu"], f"{where}.cpu", nonneg=True))
         for key in ("lock_memory", "gc_freeze"):
             if key in d:
                 if not isinstance(d[key], bool):
                     raise ConfigError(f"{where}.{key}: expected true or false")
-                setattr(out, key, d[key])
+                kw[key] = d[key]
         if "timer_slack_ns" in d:
-            out.timer_slack_ns = int(as_float(d["timer_slack_ns"], f"{where}.timer_slack_ns", positive=True))
+            kw["timer_slack_ns"] = int(as_float(d["timer_slack_ns"], f"{where}.timer_slack_ns", positive=True))
         if "cpu_dma_latency_us" in d:
             v = d["cpu_dma_latency_us"]
-            out.cpu_dma_latency_us = None if v is None else int(as_float(v, f"{where}.cpu_dma_latency_us", nonneg=True))
+            kw["cpu_dma_latency_us"] = None if v is None else int(as_float(v, f"{where}.cpu_dma_latency_us", nonneg=True))
         if "spin_s" in d:
-            out.spin_s = as_float(d["spin_s"], f"{where}.spin_s", nonneg=True)
-            if out.spin_s > 0.01:
-                raise ConfigError(f"{where}.spin_s: {out.spin_s} s of spinning per period is not a spin")
-        return out
+            kw["spin_s"] = as_float(d["spin_s"], f"{where}.spin_s", nonneg=True)
+            if kw["spin_s"] > 0.01:
+                raise ConfigError(f"{where}.spin_s: {kw['spin_s']} s of spinning per period is not a spin")
+        return cls(**kw)
 
 
-@dataclass
+@dataclass(frozen=True)
 class RunSettings:
     duration_s: float = 20.0
     period_s: float = 0.001
@@ -136,23 +137,30 @@ class RunSettings:
     @classmethod
     def from_dict(cls, d: dict, where="run") -> "RunSettings":
         no_extra_keys(d, set(cls.__dataclass_fields__), where)
-        out = cls()
+        kw: dict = {}
         if d.get("realtime") is not None:
             if not isinstance(d["realtime"], dict):
                 raise ConfigError(f"{where}.realtime: expected a mapping")
-            out.realtime = RealtimeSettings.from_dict(d["realtime"], f"{where}.realtime")
+            kw["realtime"] = RealtimeSettings.from_dict(d["realtime"], f"{where}.realtime")
         if d.get("supervision") is not None:
             if not isinstance(d["supervision"], dict):
                 raise ConfigError(f"{where}.supervision: expected a mapping")
-            out.supervision = SupervisionSettings.from_dict(d["supervision"], f"{where}.supervision")
+            kw["supervision"] = SupervisionSettings.from_dict(d["supervision"], f"{where}.supervision")
         for key in ("duration_s", "period_s", "watchdog_s", "lockstep_timeout_s",
                     "startup_timeout_s", "sensor_timeout_s", "tx_queue_full_s"):
             if key in d:
-                setattr(out, key, as_float(d[key], f"{where}.{key}", positive=True))
+                kw[key] = as_float(d[key], f"{where}.{key}", positive=True)
         if "pacing" in d:
-            out.pacing = d["pacing"]
+            kw["pacing"] = d["pacing"]
         if "command_delay_periods" in d:
-            out.command_delay_periods = d["command_delay_periods"]
+            kw["command_delay_periods"] = d["command_delay_periods"]
+        out = cls(**kw)
+        out.validate(where)
+        return out
+
+    def replace(self, where: str = "run", **changes) -> "RunSettings":
+        """These settings with `changes` (dataclasses.replace), validated again."""
+        out = dataclasses.replace(self, **changes)
         out.validate(where)
         return out
 
@@ -168,10 +176,12 @@ class RunSettings:
             raise ConfigError(f"{where}.period_s: {self.period_s} s is not a control period (> 0.1 s)")
 
 
-@dataclass
+@dataclass(frozen=True)
 class Experiment:
     """One experiment of any rig kind: `kind` (hil/rigs/) knows its model, hardware, laws,
-    cores, codec, plots and results; this class holds the validated files and delegates."""
+    cores, codec, plots and results; this class holds the validated files and delegates.
+    Frozen: a changed experiment is `exp.replace(...)` / `exp.with_run(...)` /
+    `exp.with_overrides(...)`, each validated again."""
 
     path: Path
     kind: RigKind
@@ -267,24 +277,32 @@ class Experiment:
     def make_law(self, law: str | None = None):
         return self.kind.make_law(self, law or self.law)
 
-    def with_overrides(self, controller=None, duration=None, pacing=None):
-        exp = copy.copy(self)
-        exp.run = copy.copy(self.run)
+    def replace(self, **changes) -> "Experiment":
+        """This experiment with `changes` (dataclasses.replace); a changed `laws`, `raw` or
+        `model` is validated when the law is built (make_law), a changed `run` by with_run."""
+        return dataclasses.replace(self, **changes)
+
+    def with_run(self, **changes) -> "Experiment":
+        """This experiment with run settings `changes` (e.g. period_s), validated again."""
+        return self.replace(run=self.run.replace(**changes))
+
+    def with_overrides(self, controller=None, duration=None, pacing=None) -> "Experiment":
+        """The command line's --controller, --duration, --pacing applied and validated."""
+        law, run = self.law, {}
         if controller is not None:
             if controller not in self.registry:
                 raise ConfigError(f"--controller: unknown law {controller!r} for the {self.kind} rig "
                                   f"(known: {sorted(self.registry)})")
-            exp.law = controller
+            law = controller
         if duration is not None:
             if duration <= 0:
                 raise ConfigError(f"--duration: must be > 0, got {duration}")
-            exp.run.duration_s = float(duration)
+            run["duration_s"] = float(duration)
         if pacing is not None:
-            exp.run.pacing = pacing
+            run["pacing"] = pacing
             if pacing == "realtime":
-                exp.run.command_delay_periods = 1
-        exp.run.validate("run")
-        return exp
+                run["command_delay_periods"] = 1
+        return self.replace(law=law, run=self.run.replace(**run))
 
 
 def deep_merge(base: dict, over: dict) -> dict:

@@ -26,9 +26,8 @@ from scipy.integrate import solve_ivp
 
 from controllers.continuous import ContinuousLaw
 from hil.config import Experiment
-from models.signals import TendonMeasurement
 from models.validate import ConfigError, as_float, no_extra_keys
-from virtual_rig.tendon_plant import TendonPlant, tendon_rhs_k, tendon_tension_k
+from virtual_rig.tendon_plant import TendonPlant, measure, tendon_rhs_k, tendon_tension_k
 
 METHODS = ("LSODA", "Radau", "BDF", "RK45", "DOP853")
 
@@ -61,12 +60,6 @@ class ContinuousSettings:
                     raise ConfigError(f"{where}.{key}: expected one of {METHODS}, got {d[key]!r}")
                 setattr(out, key, d[key])
         return out
-
-
-def measure(plant: TendonPlant, t: float, xp: np.ndarray) -> TendonMeasurement:
-    q, qd, th, thd = plant.split(xp)
-    return TendonMeasurement(t=t, q=q.copy(), theta=th.copy(), tension=plant.tension(xp),
-                             qd=qd.copy(), theta_d=thd.copy())
 
 
 class ClosedLoop:

@@ -16,13 +16,13 @@ from drivers.frames import (A_BAD, A_COUNTER, A_OK, A_SLOT, FRAME_CLASSES, Frame
                             feed_ok_kernel)
 from drivers.tendon_rig import (SensorAssembler, TendonRigCodec, command_codes_kernel, pack_channels,
                                 sensor_values)
+from drivers.codes import CtrlState
 from hil.supervisor import FAULT_CODES, Limits, SupervisionSettings, Supervisor, all_finite, sup_frame, sup_measure
 from models.jit import Pack, cube, kernel, mat, register_warmup, vec
 from models.signals import TendonMeasurement
 from models.trajectory import SineRamp, Trajectory, traj_rows
 
-CTRL_STATES = {"INIT": 0, "READY": 1, "RUNNING": 2, "DONE": 3, "FAULT": 4, "DRYRUN": 5, "ARMED": 6,
-               "SAFE_STOP": 7}
+CTRL_STATES = {s.name: int(s) for s in CtrlState}          # CTRL_Status.State by name
 
 # rx_frame's result: class | R_FIRST | R_COMPLETE | (frames in the E2E window + 2) << R_TOTAL
 R_CLASS, R_FIRST, R_COMPLETE, R_TOTAL = 15, 16, 32, 8

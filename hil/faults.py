@@ -645,7 +645,8 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
                     if x is not None and t0 is not None and x >= t0]
             t_safe = min(offs) if (offs and sc.action is None) else t_fault
     latency = (t_safe - t0) if (t_safe is not None and t0 is not None) else None
-    wall_of = (lambda t: None if t is None else time.time() - (time.monotonic() - t))
+    def wall_of(t):
+        return (None if t is None else time.time() - (time.monotonic() - t))
     # frames lost: the rig's frames up to the fault (or the injection's start) missing from the
     # controller's log; a SIGKILLed controller's log lacks its last flush interval, which is
     # then left out of the window (the rig logs what it sends only: the other direction is
@@ -656,7 +657,8 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
         # hold the rig's frames up to that latch, not those the rig sent after it stopped
         # reading (a kill of a controller already gone counted them as lost)
         t_ref = min(t_ref, sup["fault_t_monotonic"])
-    t_ref_wall = t_action_wall if (t_action_wall is not None and t_ref == t_start) else wall_of(t_ref)   # (the run's end if it ended first)
+    # (the run's end if it ended first)
+    t_ref_wall = t_action_wall if (t_action_wall is not None and t_ref == t_start) else wall_of(t_ref)
     lost = checked = None
     if t_ref_wall is not None:
         lost, checked = frames_lost(d / "rig_frames.log", d / "frames.log", t_ref_wall,

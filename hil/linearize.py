@@ -92,8 +92,8 @@ def modes_along(exp, until_s: float, every_s: float, law_name: str | None = None
     settings = ContinuousSettings.from_dict(exp.raw.get("continuous"), f"{exp.path}.continuous")
     if "continuous" not in exp.kind.capabilities:
         from hil.rigs import kinds_with
-        raise ConfigError(f"{exp.path}: the linearisation covers the continuous loops of the "
-                          f"{' and '.join(kinds_with('continuous'))} rigs only")
+        raise ConfigError(f"{exp.path}: the linearisation covers the {' and '.join(kinds_with('continuous'))} "
+                          f"rigs' continuous loops only")
     law = exp.make_law(law_name)
     if not isinstance(law, ContinuousLaw):
         raise ConfigError(f"law {law.registry_name!r} has no continuous-time form to linearise "
@@ -219,7 +219,6 @@ def main(argv=None) -> int:
 def with_gains(exp, law: str, pairs: list[str]):
     """The experiment with some gains of its law replaced ("Kf=200", "k=0.5,0.6"), as an
     experiment YAML's `gains:` section would (hil/config.py Experiment.gains)."""
-    import copy
     if law != exp.law:
         raise ConfigError(f"--gain applies to the experiment's law {exp.law!r}, not {law!r}")
     exp.gains(law)                        # the law has gains in this experiment
@@ -233,9 +232,7 @@ def with_gains(exp, law: str, pairs: list[str]):
         except ValueError as exc:
             raise ConfigError(f"--gain {p!r}: expected numbers") from exc
         over[k] = vals[0] if len(vals) == 1 else vals
-    out = copy.copy(exp)
-    out.raw = dict(exp.raw, gains=over)
-    return out
+    return exp.replace(raw=dict(exp.raw, gains=over))
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -68,7 +68,8 @@ def status_html(s: dict) -> str:
     cls = ", ".join(f"{k} {v}" for k, v in s["classes"].items() if v or k in ("ok", "crc", "repeated"))
     cls += f", lost {s['lost_frames']}"
     per = "; ".join(f"{m}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())) for m, c in sorted(s["by_message"].items()))
-    rig_bits = (f'enabled {"".join(str(x) for x in rig["enabled"]) or "–"}, clamped {"".join(str(x) for x in rig["clamped"]) or "–"}, '
+    rig_bits = (f'enabled {"".join(str(x) for x in rig["enabled"]) or "–"}, '
+                f'clamped {"".join(str(x) for x in rig["clamped"]) or "–"}, '
                 f'watchdog {"TRIPPED" if rig["watchdog"] else "ok"}, amplifier {"FAULT" if rig["amp_fault"] else "ok"}')
     for key in s.get("rig_status_extra", ()):
         rig_bits += f', {key.replace("_", " ")} {rig[key]}'
@@ -80,11 +81,13 @@ def status_html(s: dict) -> str:
     return (head + '<table style="font-size:10pt;border-collapse:collapse">'
             f'<tr><td><b>run</b></td><td>t = {s["t"]:.3f} s (period {s["period"]}), {s["frames"]} frames'
             f'{", first fault " + html.escape(first[0]) + f" at t = {first[1]:.3f} s" if first else ""}</td></tr>'
-            f'<tr><td><b>controller</b></td><td id="ctrl">state {html.escape(ctrl["state"])}, fault {html.escape(ctrl["fault"])}, '
+            f'<tr><td><b>controller</b></td><td id="ctrl">state {html.escape(ctrl["state"])}, '
+            f'fault {html.escape(ctrl["fault"])}, '
             f'rx errors {ctrl["rx_errors"]}</td></tr>'
             f'<tr><td><b>rig</b></td><td id="rig"{warn if rig["watchdog"] or rig["amp_fault"] else ""}>'
             f'state {html.escape(rig["state"])}, {rig_bits}, rx errors {rig["rx_errors"]}</td></tr>'
-            f'<tr><td><b>frames</b></td><td id="classes"{warn if bad or s["lost_frames"] else ""}>{cls}; unknown ids {s["unknown_ids"]}</td></tr>'
+            f'<tr><td><b>frames</b></td><td id="classes"{warn if bad or s["lost_frames"] else ""}>'
+            f'{cls}; unknown ids {s["unknown_ids"]}</td></tr>'
             f'<tr><td><b>per message</b></td><td style="font-size:9pt">{html.escape(per)}</td></tr>'
             f'<tr><td><b>bus load</b></td><td id="busload">{bits}</td></tr>'
             f'<tr><td><b>deadline misses</b></td><td id="deadline"{warn if s["deadline_flags"] else ""}>'

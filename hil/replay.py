@@ -67,7 +67,8 @@ def read_log(path: Path) -> LogRead:
         try:
             reader = can.LogReader(str(path))
         except (ValueError, OSError) as exc:
-            raise LogError(f"{path}: cannot read this log ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from exc
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise LogError(f"{path}: cannot read this log ({why})") from exc
         try:
             for msg in reader:
                 if msg.is_error_frame:

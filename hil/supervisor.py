@@ -20,16 +20,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.realtime import StallMeter
+from drivers.codes import Fault
 from models.jit import kernel, register_warmup
 from models.validate import ConfigError, as_float, no_extra_keys
 
 STATES = ("INIT", "ARMED", "RUNNING", "FAULT", "SAFE_STOP")
-FAULT_CODES = {"none": 0, "sensor_timeout": 1, "e2e_errors": 2, "law_nonfinite": 3, "law_exception": 4,
-               "tension_high": 5, "tension_slack": 6, "position_range": 7, "rig_amp_fault": 8,
-               "rig_watchdog": 9}
+FAULT_CODES = {f.name: int(f) for f in Fault}              # CTRL_Status.Fault by name (drivers/codes.py)
 
 
-@dataclass
+@dataclass(frozen=True)
 class SupervisionSettings:
     """run.supervision: thresholds of the controller's supervisor."""
 
@@ -42,20 +41,20 @@ class SupervisionSettings:
     @classmethod
     def from_dict(cls, d: dict, where: str = "run.supervision") -> "SupervisionSettings":
         no_extra_keys(d, set(cls.__dataclass_fields__), where)
-        out = cls()
+        kw: dict = {}
         if "enabled" in d:
             if not isinstance(d["enabled"], bool):
                 raise ConfigError(f"{where}.enabled: expected true or false")
-            out.enabled = d["enabled"]
+            kw["enabled"] = d["enabled"]
         for key in ("timeout_cycles", "e2e_window_s", "safe_stop_s"):
             if key in d:
-                setattr(out, key, as_float(d[key], f"{where}.{key}", positive=True))
+                kw[key] = as_float(d[key], f"{where}.{key}", positive=True)
         if "e2e_max_errors" in d:
-            out.e2e_max_errors = int(as_float(d["e2e_max_errors"], f"{where}.e2e_max_errors", nonneg=True))
-        return out
+            kw["e2e_max_errors"] = int(as_float(d["e2e_max_errors"], f"{where}.e2e_max_errors", nonneg=True))
+        return cls(**kw)
 
 
-@dataclass
+@dataclass(frozen=True)
 class Limits:
     """What the controller may see before it stops: from the controller file's `limits:`."""
 
@@ -72,22 +71,22 @@ class Limits:
     def from_dict(cls, d: dict, n: int, where: str = "limits") -> "Limits":
         no_extra_keys(d, {"tension_max_n", "tension_slack_n", "slack_s", "link_range_rad", "gap_range_m",
                           "max_link_speed_rad_s", "max_motor_speed_rad_s", "max_gap_speed_m_s", "source"}, where)
-        out = cls()
+        kw: dict = {}
         for key in ("tension_max_n", "slack_s", "max_link_speed_rad_s", "max_motor_speed_rad_s", "max_gap_speed_m_s"):
             if key in d:
-                setattr(out, key, as_float(d[key], f"{where}.{key}", positive=True))
+                kw[key] = as_float(d[key], f"{where}.{key}", positive=True)
         if "tension_slack_n" in d:
-            out.tension_slack_n = as_float(d["tension_slack_n"], f"{where}.tension_slack_n")
+            kw["tension_slack_n"] = as_float(d["tension_slack_n"], f"{where}.tension_slack_n")
         key = "link_range_rad" if "link_range_rad" in d else ("gap_range_m" if "gap_range_m" in d else None)
         if key is not None:
             rng = d[key]
             if not isinstance(rng, list) or len(rng) != n or not all(isinstance(r, list) and len(r) == 2 for r in rng):
                 raise ConfigError(f"{where}.{key}: expected {n} pairs [lo, hi]")
-            out.position_range = [(as_float(lo, f"{where}.{key}"), as_float(hi, f"{where}.{key}")) for lo, hi in rng]
-            for lo, hi in out.position_range:
+            kw["position_range"] = [(as_float(lo, f"{where}.{key}"), as_float(hi, f"{where}.{key}")) for lo, hi in rng]
+            for lo, hi in kw["position_range"]:
                 if hi <= lo:
                     raise ConfigError(f"{where}.{key}: [{lo}, {hi}] is empty")
-        return out
+        return cls(**kw)
 
 
 # ------------------------------------------------------------------------- the checks on arrays

@@ -35,9 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.sweep_run import LOWER_IS_WORSE, NUMERIC_EXCLUDE, metric_names, run_case, run_case_saved
+from hil.sweep_run import LOWER_IS_WORSE, NUMERIC_EXCLUDE, run_case, run_case_saved
 from hil.rigs import rig_kind
-from hil.sweep_spec import Spec, expand
+from hil.sweep_spec import Spec, expand, metric_names
 from models.validate import ConfigError
 from models.errors import NodeError
 

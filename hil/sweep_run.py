@@ -30,15 +30,6 @@ import time
 import numpy as np
 
 DIVERGED_FAULTS = ("law_nonfinite", "position_range")
-COMMON = ("fault", "diverged", "periods", "sim_s", "wall_s", "setup_s", "metrics_s", "error")
-
-
-def metric_names(kind: str, base: dict) -> list[str]:
-    """Every metric of a case of rig kind `kind` (hil/rigs/), `base` the sweep's base experiment."""
-    from hil.rigs import rig_kind
-    return rig_kind(kind).sweep_metrics(base) + list(COMMON)
-
-
 # metrics where a smaller value is the worse one (the rest: larger is worse)
 LOWER_IS_WORSE = {"min_tension_n"}
 NUMERIC_EXCLUDE = {"fault", "diverged", "error", "periods", "final_state"}

@@ -261,12 +261,21 @@ def load_spec(path: str | Path) -> Spec:
     if cmp_ is not None and not isinstance(cmp_, str):
         raise ConfigError(f"{w}.compare: expected a metric name")
     spec.compare = cmp_
-    from hil.sweep_run import metric_names
     known = metric_names(spec.kind, spec.base)
     for what, m in (("criterion.metric", (spec.criterion or {}).get("metric")), ("compare", spec.compare)):
         if m is not None and m not in known:
             raise ConfigError(f"{w}.{what}: unknown metric {m!r} (known: {', '.join(known)})")
     return spec
+
+
+# every case's metrics besides its kind's (hil/sweep_run.py's module docstring)
+COMMON = ("fault", "diverged", "periods", "sim_s", "wall_s", "setup_s", "metrics_s", "error")
+
+
+def metric_names(kind: str, base: dict) -> list[str]:
+    """Every metric of a case of rig kind `kind` (hil/rigs/), `base` the sweep's base experiment."""
+    from hil.rigs import rig_kind
+    return rig_kind(kind).sweep_metrics(base) + list(COMMON)
 
 
 # --- the base's resolved view: what a dotted key refers to ------------------------------------

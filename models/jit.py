@@ -28,7 +28,7 @@ import numba
 import numpy as np
 
 # numba's own "off" switch (NUMBA_DISABLE_JIT=1): decorators then return the function itself
-JIT_ENABLED = not numba.config.DISABLE_JIT
+JIT_ENABLED = not getattr(numba.config, "DISABLE_JIT")      # set from the environment at import
 
 PACKAGES = ("models", "controllers", "drivers", "virtual_rig", "hil")
 
@@ -81,8 +81,8 @@ def _cache_dir() -> str:
 if JIT_ENABLED:
     # read by numba when each @kernel is decorated (its cache locator), so it must be set here,
     # before any kernel module is imported
-    numba.config.CACHE_DIR = _cache_dir()
-    CACHE_DIR = numba.config.CACHE_DIR
+    CACHE_DIR = _cache_dir()
+    setattr(numba.config, "CACHE_DIR", CACHE_DIR)
 
 _WARMUPS: list[tuple[str, Callable[[], None]]] = []
 
@@ -154,7 +154,7 @@ def warm_up(stream=sys.stderr, quiet: bool = False) -> dict:
     dt = time.perf_counter() - t0
     if compiled and not quiet:
         print(f"compiled {compiled} kernel specialisations in {dt:.1f} s "
-              f"(cached in {numba.config.CACHE_DIR} for the next run)", file=stream, flush=True)
+              f"(cached in {getattr(numba.config, 'CACHE_DIR')} for the next run)", file=stream, flush=True)
     return {"seconds": dt, "compiled": compiled, "families": len(_WARMUPS)}
 
 

@@ -122,11 +122,11 @@ class Trajectory:
         self.n = len(links)
         self._last: tuple | None = None          # (t, order, rows) of the last real evaluation
         polys = [_ramp_polys(lk.ramp_a, lk.ramp_power, MAX_ORDER) for lk in self.links]
-        deg = max(len(pk) for ps in polys for pk in ps)
+        deg = max(len(c) for ps in polys for c in ps)
         self.polys = np.zeros((self.n, MAX_ORDER + 1, deg))
         for i, ps in enumerate(polys):
-            for k, pk in enumerate(ps):
-                self.polys[i, k, :len(pk)] = pk
+            for k, c in enumerate(ps):
+                self.polys[i, k, :len(c)] = c
         f = np.array
         self.amp = f([lk.amplitude_rad for lk in self.links], dtype=float)
         self.omega = f([lk.omega_rad_s for lk in self.links], dtype=float)

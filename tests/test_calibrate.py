@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 import yaml
 
-from controllers.calibrate import Calibrate
 from hil.bus import MULTICAST_BUS
 from hil.calibrate import calibrate, extract_samples
 from hil.config import load_experiment

@@ -1,7 +1,6 @@
 """CAN FD (issue 20 item 1): the FD DBCs, their codecs, FD over a real python-can bus, the FD
 frame lengths of ISO 11898-1:2015 held to a published formula, and the tools on FD logs.
 The SocketCAN FD tests (vcan0 with MTU 72, can-utils FD frames) are in test_socketcan.py."""
-import dataclasses
 import json
 import random
 import subprocess
@@ -105,7 +104,7 @@ def test_fd_bus_load_goals_of_the_issue():
                      "tendon-2link-6tendon": 88.6, "tendon-2link-6tendon-fd": 23.9,
                      "maglev-zd1": 30.5, "maglev-zd1-fd": 13.6}
     fast = load_experiment("tendon-2link-4motor-fd")
-    fast.run = dataclasses.replace(fast.run, period_s=0.0005)
+    fast = fast.with_run(period_s=0.0005)
     assert round(100 * experiment_busload(fast)[1], 1) == 38.6
 
 

@@ -1,6 +1,5 @@
 import math
 
-import can
 import cantools
 import numpy as np
 import pytest

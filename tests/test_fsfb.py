@@ -189,7 +189,8 @@ def test_hand_coded_derivatives(loop_run):
                                    fd4(lambda a: mdl.add_bias(a)[0], a, v, 1e-3), rtol=1e-7, atol=1e-9)
     # G = d f_t / d l, and l from the measured tension (inverse of (5.1))
     l = np.abs(rng.standard_normal(mdl.m)) * 2e-3
-    ft = lambda l: (law.s2 + law.s3 * l * l) * l
+    def ft(l):
+        return (law.s2 + law.s3 * l * l) * l
     np.testing.assert_allclose(law.s2 + 3 * law.s3 * l * l,
                                complex_step(lambda l: (ft(l),), {"l": l}, {"l": np.ones(mdl.m)}, H)[1][0],
                                rtol=1e-13)

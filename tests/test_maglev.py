@@ -212,7 +212,7 @@ def test_sampled_law_tracks_both_trajectories(config):
 def test_printed_gains_do_not_lift_the_body():
     """Sec. 6.4's k = 3.1, K_s = 8, a1 = 2 in SI units: no stiffness, the body stays down."""
     exp = load_experiment("maglev-zd1").with_overrides(duration=5.0)
-    exp.laws = {exp.law: {"k": 3.1, "K_s": 8, "K_u": 1.5, "alpha_1": 2, "alpha_2": 0.43, "alpha_3": 0.05}}
+    exp = exp.replace(laws={exp.law: {"k": 3.1, "K_s": 8, "K_u": 1.5, "alpha_1": 2, "alpha_2": 0.43, "alpha_3": 0.05}})
     rig, ctrl = run_offline(exp)
     assert abs(ctrl.results()["e"][-1]) > 3e-3           # 12.2 mm wanted, still near the 18 mm stop
 
@@ -220,7 +220,7 @@ def test_printed_gains_do_not_lift_the_body():
 def test_mass_estimate_error_leaves_the_predicted_offset():
     """Static offset of an M^ error (docs/maglev.md): e = -M~ g a/(K_s (a3 + k^2 a1))."""
     exp = load_experiment("maglev-zd1").with_overrides(duration=8.0)
-    exp.model = copy.copy(exp.model)
+    exp = exp.replace(model=copy.copy(exp.model))
     exp.model.mass_kg *= 1.1
     rig, ctrl = run_offline(exp)
     law = ctrl.law

@@ -246,7 +246,8 @@ SAMPLE_JS = (READY + "const doc = Bokeh.documents[0]; const s = doc.get_model_by
              "return {data: Object.fromEntries(Object.keys(s.data).map(k => [k, Array.from(s.data[k])])),"
              "        status: doc.get_model_by_name('status').text};")
 FAULT_JS = ("function find(root) { const e = root.querySelector('#fault'); if (e) return e;"
-            "  for (const el of root.querySelectorAll('*')) if (el.shadowRoot) { const r = find(el.shadowRoot); if (r) return r; }"
+            "  for (const el of root.querySelectorAll('*')) if (el.shadowRoot) {"
+            " const r = find(el.shadowRoot); if (r) return r; }"
             "  return null; }"
             "const e = find(document); return e ? [e.textContent, getComputedStyle(e).backgroundColor] : [null, null];")
 

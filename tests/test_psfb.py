@@ -28,7 +28,7 @@ H = 1e-30
 def build(config="ch5-psfb-continuous", q0=None, **gain_overrides):
     exp = load_experiment(config)
     if q0 is not None:
-        exp.rig_dict = copy.deepcopy(exp.rig_dict)
+        exp = exp.replace(rig_dict=copy.deepcopy(exp.rig_dict))
         exp.rig_dict["links"]["initial_q_rad"] = q0
     gains = copy.deepcopy(exp.gains("psfb-thesis"))
     gains.update(gain_overrides)

@@ -54,7 +54,7 @@ def test_no_limit_configured_or_not_reached_changes_nothing():
     for over in (None, {"f_max": 1e6}):
         e = load_experiment(BASE).with_overrides(controller="psfb", duration=0.5)
         if over:
-            e.raw = dict(e.raw, gains=over)
+            e = e.replace(raw=dict(e.raw, gains=over))
         _, ctrl = run_offline(e)
         runs.append(ctrl.results())
     assert exp.law == "psfb"

@@ -53,7 +53,8 @@ class Cluster:
         self.sched = subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", str(self.port),
                                        "--no-dashboard"], cwd=tmp, env=env, start_new_session=True,
                                       stdout=subprocess.DEVNULL, stderr=open(tmp / "scheduler.err", "w"))
-        self.workers = [subprocess.Popen([sys.executable, "-m", "dask", "worker", self.address, "--nthreads", "1", "--nworkers", "1",
+        self.workers = [subprocess.Popen([sys.executable, "-m", "dask", "worker", self.address, "--nthreads", "1",
+                                          "--nworkers", "1",
                                           "--no-dashboard", "--name", f"w{i}", "--death-timeout", "60"],
                                          cwd=tmp, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
                                          stderr=open(tmp / f"worker{i}.err", "w"))

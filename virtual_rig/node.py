@@ -20,11 +20,12 @@ import numpy as np
 
 from drivers.canio import TxQueueFull, count_error_frame, is_bus_off, send_frame
 from drivers.realtime import after_warmup, sleep_until, wait_until
+from drivers.codes import CtrlState
 from virtual_rig.tendon_rig import TendonRigCore
 from models.errors import NodeError
 
 
-CTRL_SAFE_STOP = 7                 # CTRL_Status.State (dbc/*.dbc VAL_ tables)
+CTRL_SAFE_STOP = CtrlState.SAFE_STOP      # CTRL_Status.State (drivers/codes.py, the DBCs' VAL_ tables)
 
 
 class RigNodeError(NodeError):

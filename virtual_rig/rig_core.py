@@ -10,15 +10,18 @@ status flags and what an amplifier code does (`integrate`).
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from drivers.canio import new_transport_counts, transport_summary
 from drivers.realtime import StallMeter
 from drivers.frames import FRAME_CLASSES, FrameClassifier
+from drivers.codes import RigState
 from models.jit import kernel, register_warmup
 from virtual_rig.injection import RigInjector
 
-RIG_STATES = {"INIT": 0, "WAITING": 1, "RUNNING": 2, "DONE": 3, "FAULT": 4}
+RIG_STATES = {s.name: int(s) for s in RigState}            # RIG_Status.State by name (drivers/codes.py)
 
 
 @kernel
@@ -81,7 +84,7 @@ class RigCoreBase:
         # real-time pacing: the bus node sets clock = time.monotonic and the watchdog is on
         # time since the last valid command set (late ones included); lock-step/offline: on
         # consecutive periods without the period's command
-        self.clock = None
+        self.clock: Callable[[], float] | None = None
         self.last_command_t: float | None = None
         self.stall = StallMeter()                 # the watchdog counts only time this rig ran
         self._last_command_mark = 0.0
@@ -115,8 +118,9 @@ class RigCoreBase:
         probe = np.arange(self.classifier.last_values.size, dtype=np.int64).reshape(self.classifier.last_values.shape)
         flat = np.zeros(m, dtype=np.int64)
         codec.command_codes_into(probe, flat)
-        self._cmd_rows, self._cmd_cols = (np.ascontiguousarray(a, dtype=np.int64)
-                                          for a in np.divmod(flat, probe.shape[1]))
+        rows, cols = np.divmod(flat, self.classifier.last_values.shape[1])
+        self._cmd_rows = np.ascontiguousarray(rows, dtype=np.int64)
+        self._cmd_cols = np.ascontiguousarray(cols, dtype=np.int64)
 
     def reserve(self, n_periods: int) -> None:
         """Preallocate the truth record for n_periods (the loops know their length)."""
@@ -265,6 +269,7 @@ class RigCoreBase:
     def _command_age(self, now: float) -> float:
         """Seconds since the last valid command set, this rig's own stalls left out
         (drivers/realtime.py StallMeter)."""
+        assert self.last_command_t is not None          # callers check a command set arrived
         return self.stall.age(now, self.last_command_t, self._last_command_mark)
 
     def check_watchdog(self) -> None:

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from models.jit import kernel, register_warmup
+from models.signals import TendonMeasurement
 from models.tendon import LINK_MODELS, LinkModel, tendon_elongation
 from models.validate import (ConfigError, as_float, as_matrix, as_vector, no_extra_keys,
                              require)
@@ -377,3 +378,11 @@ def _warm_up() -> None:
 
 
 register_warmup("tendon plant", _warm_up)
+
+
+def measure(plant: TendonPlant, t: float, xp: np.ndarray) -> TendonMeasurement:
+    """What an ideal sensor set reads of plant state `xp` at time t: q, theta, the tensions and
+    the velocities q', theta' (the continuous-time runner's and the gain reports' measurement)."""
+    q, qd, th, thd = plant.split(xp)
+    return TendonMeasurement(t=t, q=q.copy(), theta=th.copy(), tension=plant.tension(xp),
+                             qd=qd.copy(), theta_d=thd.copy())

@@ -23,24 +23,22 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    import copy
-
     from hil.analyze import analyze, format_report, freeze_adaptation
 
     exp = with_capability(load_experiment(args.config).with_overrides(controller=args.controller), "analyze", "analyze")
     if args.delay is not None:
-        exp.run.command_delay_periods = args.delay
+        exp = exp.with_run(command_delay_periods=args.delay)
     if args.period is not None:
         if args.period <= 0:
             raise ConfigError(f"--period: must be > 0, got {args.period}")
-        exp.run.period_s = args.period
+        exp = exp.with_run(period_s=args.period)
     rows = []
     for t_lin in args.at:
         if t_lin < 0:
             raise ConfigError(f"--at: must be >= 0, got {t_lin}")
         runs = [("adaptation on", exp)]
         if not args.with_adaptation_only:
-            runs.insert(0, ("adaptation frozen", freeze_adaptation(copy.copy(exp))))
+            runs.insert(0, ("adaptation frozen", freeze_adaptation(exp)))
         for label, e in runs:
             res = analyze(e, t_lin)
             lines = format_report(res, args.top)

@@ -50,7 +50,8 @@ def run(args) -> int:
           f"gaps {c['gaps']} ({c['missing_periods']} periods)")
     ref = exp.model.s2, exp.model.s3
     print(f"{'tendon':>6} {'s2 [N/m]':>18} {'s3 [N/m^3]':>22} {'l_0 [um]':>14} {'RMS res [N]':>11} "
-          f"{'used':>6} {'saturated':>9} {'outliers':>8} {'range [N]':>12}" + ("  vs config s2, s3" if ref[0] is not None else ""))
+          f"{'used':>6} {'saturated':>9} {'outliers':>8} {'range [N]':>12}"
+          + ("  vs config s2, s3" if ref[0] is not None else ""))
     for t in rep["tendons"]:
         ci = t["ci95"]
         line = (f"{t['tendon']:>6} {t['s2_n_per_m']:>9.1f} ± {ci['s2_n_per_m']:<6.1f} "

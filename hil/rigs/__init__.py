@@ -21,12 +21,12 @@ from __future__ import annotations
 import abc
 import importlib
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from models.errors import ConfigError
 
-if TYPE_CHECKING:                     # pragma: no cover
-    from hil.config import Experiment
+# hil.config.Experiment, which holds its kind; not imported here (hil.config imports this package)
+Experiment = Any
 
 # name -> "module:Class"; imported when first asked for (adding a kind adds one line here)
 RIG_KINDS: dict[str, str] = {
@@ -94,34 +94,34 @@ class RigKind(abc.ABC):
     # ---------------------------------------------------------------- loading
     @abc.abstractmethod
     def load(self, path: Path, d: dict, rig_dict: dict, cdict: dict, ctrl_path: Path, rig_path: Path,
-             run, bus: dict) -> "Experiment":
+             run, bus: dict) -> Experiment:
         """The experiment of mapping `d` (files read and merged by hil.config): model,
         hardware, laws, trajectory and limits validated for this kind."""
 
     # ---------------------------------------------------------------- rig side
     @abc.abstractmethod
-    def rig_params(self, exp: "Experiment") -> Any:
+    def rig_params(self, exp: Experiment) -> Any:
         """The virtual rig's true plant parameters (the rig file)."""
 
     @abc.abstractmethod
-    def make_rig_core(self, exp: "Experiment") -> Any:
+    def make_rig_core(self, exp: Experiment) -> Any:
         """The virtual rig node's core (virtual_rig/rig_core.py RigCore)."""
 
     # ---------------------------------------------------------------- controller side
     @abc.abstractmethod
-    def controller_codec(self, exp: "Experiment", channel: str | None = None) -> Any:
+    def controller_codec(self, exp: Experiment, channel: str | None = None) -> Any:
         """The controller's frame codec (its own view of the sensors and actuators)."""
 
     @abc.abstractmethod
-    def make_law(self, exp: "Experiment", law: str) -> Any:
+    def make_law(self, exp: Experiment, law: str) -> Any:
         """Law `law` built from the experiment's gains, model and trajectory."""
 
     @abc.abstractmethod
-    def make_controller_core(self, exp: "Experiment", law: str | None = None) -> Any:
+    def make_controller_core(self, exp: Experiment, law: str | None = None) -> Any:
         """The controller node's core (hil/control_core.py ControllerCoreBase)."""
 
     @abc.abstractmethod
-    def step_limits(self, exp: "Experiment", codec) -> dict:
+    def step_limits(self, exp: Experiment, codec) -> dict:
         """{(message, signal): (largest raw step per period, wire bits or None)}: the
         plausibility check of drivers/frames.py FrameClassifier."""
 
@@ -131,11 +131,11 @@ class RigKind(abc.ABC):
         """The one-line result of a run's summary."""
 
     @abc.abstractmethod
-    def plot(self, exp: "Experiment", out: Path, res: dict, title: str, truth: dict | None = None) -> list:
+    def plot(self, exp: Experiment, out: Path, res: dict, title: str, truth: dict | None = None) -> list:
         """The run's PNGs under `out`; returns their paths."""
 
     @abc.abstractmethod
-    def describe(self, exp: "Experiment") -> str:
+    def describe(self, exp: Experiment) -> str:
         """What the rig's frames carry, for `hil busload`'s header."""
 
     # ---------------------------------------------------------------- sweep
@@ -153,7 +153,7 @@ class RigKind(abc.ABC):
 
     # ---------------------------------------------------------------- monitor
     @abc.abstractmethod
-    def monitor_view(self, exp: "Experiment", codec) -> "MonitorView":
+    def monitor_view(self, exp: Experiment, codec) -> "MonitorView":
         """The live monitor's per-period columns, decoding and figures for this kind."""
 
 

@@ -30,7 +30,7 @@ from models.validate import as_float, no_extra_keys, require
 SETTLED_AFTER_S = 5.0          # the issue's "after 5 s" figures
 
 
-@dataclass
+@dataclass(frozen=True)
 class MaglevHardware:
     """The controller's view of the sensors and the amplifier (their data sheets)."""
 
