@@ -53,7 +53,11 @@ def test_export_signals_equal_the_cantools_decode_of_the_candump_log(config, law
         for sig in msg.signals:
             ch = mdf.get(sig.name, group=gi)
             assert ch.unit == (sig.unit or ""), (msg.name, sig.name)
-            assert np.allclose(ch.samples, [w[sig.name] for w in want], rtol=0, atol=1e-9), (msg.name, sig.name)
+            if sig.choices:          # an enumerated signal (a VAL_ table): asammdf stores the DBC's names
+                assert [bytes(x).decode() for x in ch.samples] == [str(sig.choices[w[sig.name]]) for w in want], \
+                    (msg.name, sig.name)
+            else:
+                assert np.allclose(ch.samples, [w[sig.name] for w in want], rtol=0, atol=1e-9), (msg.name, sig.name)
             assert np.allclose(ch.timestamps, [float(f.timestamp) - t0 for f in by_id[fid]], rtol=0, atol=1e-6)
             checked += 1
         seen.add(fid)
