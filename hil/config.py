@@ -379,12 +379,12 @@ def _with_overrides(base: dict, exp: dict, key: str, base_path: Path, where: str
     return deep_merge(base, exp[key])
 
 
-def limits_of(cdict: dict, n: int, ctrl_path: Path) -> Limits:
+def limits_of(cdict: dict, n: int, ctrl_path: Path, cls: type[Limits] = Limits) -> Limits:
     """The controller file's `limits:` section (n: links or axes of its position range)."""
     lim = cdict.get("limits", {}) or {}
     if not isinstance(lim, dict):
         raise ConfigError(f"{ctrl_path}.limits: expected a mapping")
-    return Limits.from_dict(lim, n, f"{ctrl_path}.limits")
+    return cls.from_dict(lim, n, f"{ctrl_path}.limits")
 
 
 def _bus_section(d: dict, where: str) -> dict:

@@ -5,6 +5,8 @@ loop (hil/offline.py) feed this same object, frame by frame.
 """
 from __future__ import annotations
 
+import abc
+
 import time
 
 import numpy as np
@@ -17,6 +19,7 @@ from drivers.frames import (A_BAD, A_COUNTER, A_OK, A_SLOT, FRAME_CLASSES, Frame
 from drivers.tendon_rig import (SensorAssembler, TendonRigCodec, command_codes_kernel, pack_channels,
                                 sensor_values)
 from drivers.codes import CtrlState
+from hil.results import CoreSummary, LinkSummary, TendonSummary
 from hil.supervisor import FAULT_CODES, Limits, SupervisionSettings, Supervisor, all_finite, sup_frame, sup_measure
 from models.jit import Pack, cube, kernel, mat, register_warmup, vec
 from models.signals import TendonMeasurement
@@ -119,7 +122,7 @@ def tendon_answer(tau_req, check, t, rec, r, n, fb, ft, ib, it, pack, counter, o
     return 2 if err != 0 else 0
 
 
-class ControllerCoreBase:
+class ControllerCoreBase(abc.ABC):
     """What every controller core shares: E2E classification of every received frame
     (drivers/frames.py FrameClassifier), the rig's status frame, sensor-set assembly by alive
     counter (lost and duplicate periods counted), supervision (hil/supervisor.py: stale
@@ -296,21 +299,32 @@ class ControllerCoreBase:
         self._amps_on = all(v[c] for c in self._enabled_cols)
         self.sup.rig_status_flags(int(v[c_amp]), int(v[c_wd]), now, self.k, self._amps_on)
 
+    @abc.abstractmethod
     def _grow(self) -> None:
         """Make room for results row self._row (the rig kind's record arrays, doubled when full)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def _convert(self, k: int, measure: bool, now: float) -> None:
         """A complete sensor set (raw values in self.assembler.vals) -> row self._row; the
         set is period k's and, if `measure`, gets the supervisor's limits check (on a
         duplicate set, or once faulted, the channels are converted and nothing else)."""
-        raise NotImplementedError
 
-    def _period(self, counter: int, now: float):
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _period(self, counter: int, now: float) -> list | None:
+        """The period's command frames (limits check, law step), or None if it tripped the
+        supervisor."""
 
+    @abc.abstractmethod
     def _zero(self, counter: int) -> list:
-        raise NotImplementedError
+        """The zero-command frames of a faulted period."""
+
+    @abc.abstractmethod
+    def results(self) -> dict[str, np.ndarray]:
+        """results.npz: the recorded rows by name, and the receive stamps."""
+
+    @abc.abstractmethod
+    def summary(self) -> CoreSummary:
+        """summary.json's part of this core (hil/results.py CoreSummary and the kind's keys)."""
 
     def _next(self, name: str) -> int:
         self._seq[name] = (self._seq[name] + 1) & 0xF
@@ -337,7 +351,7 @@ class ControllerCoreBase:
         return {"compute_s": np.array(self.compute_s), "t_sensor_rx": np.array(self.t_sensor_rx),
                 "t_command_tx": np.array(self.t_command_tx)}
 
-    def link_summary(self) -> dict:
+    def link_summary(self) -> LinkSummary:
         """The transport side of summary.json: periods lost, frames by class, supervision, compute time."""
         comp = np.array(self.compute_s)
         return {
@@ -480,7 +494,7 @@ class TendonControllerCore(ControllerCoreBase):
         out.update(self.stamps())
         return out
 
-    def summary(self) -> dict:
+    def summary(self) -> TendonSummary:
         res = self.results()
         e = res["e"]
         ten = res["tension"]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -56,28 +57,28 @@ class SupervisionSettings:
 
 @dataclass(frozen=True)
 class Limits:
-    """What the controller may see before it stops: from the controller file's `limits:`."""
+    """What the supervisor checks before it stops the controller, from the controller file's
+    `limits:`: the part every rig kind shares. Each kind's subclass (hil/rigs/) adds its
+    plausibility limits (SPEED_KEYS) and names its position range (RANGE_KEY)."""
 
     tension_max_n: float = 45.0       # S-type cells read up to 46.7 N (dbc/tendon_rig.dbc)
     tension_slack_n: float = 0.05     # below this ...
     slack_s: float = 0.05             # ... for this long: a tendon went slack
-    position_range: list = field(default_factory=list)   # per link/axis [lo, hi] in rad (tendon) or m (gap z)
-    # plausibility of one period's step of a sensor (FrameClassifier "implausible")
-    max_link_speed_rad_s: float = 100.0
-    max_motor_speed_rad_s: float = 1000.0
-    max_gap_speed_m_s: float = 2.0
+    position_range: list = field(default_factory=list)   # per link/axis [lo, hi] in the position's SI unit
+    RANGE_KEY: ClassVar[str] = "position_range"
+    SPEED_KEYS: ClassVar[tuple[str, ...]] = ()           # fields: largest plausible speed of a sensor
+    OWN_KEYS: ClassVar[tuple[str, ...]] = ("tension_max_n", "tension_slack_n", "slack_s")
 
     @classmethod
     def from_dict(cls, d: dict, n: int, where: str = "limits") -> "Limits":
-        no_extra_keys(d, {"tension_max_n", "tension_slack_n", "slack_s", "link_range_rad", "gap_range_m",
-                          "max_link_speed_rad_s", "max_motor_speed_rad_s", "max_gap_speed_m_s", "source"}, where)
+        no_extra_keys(d, {*cls.OWN_KEYS, cls.RANGE_KEY, *cls.SPEED_KEYS, "source"}, where)
         kw: dict = {}
-        for key in ("tension_max_n", "slack_s", "max_link_speed_rad_s", "max_motor_speed_rad_s", "max_gap_speed_m_s"):
+        for key in (k for k in (*cls.OWN_KEYS, *cls.SPEED_KEYS) if k != "tension_slack_n"):
             if key in d:
                 kw[key] = as_float(d[key], f"{where}.{key}", positive=True)
-        if "tension_slack_n" in d:
+        if "tension_slack_n" in cls.OWN_KEYS and "tension_slack_n" in d:
             kw["tension_slack_n"] = as_float(d["tension_slack_n"], f"{where}.tension_slack_n")
-        key = "link_range_rad" if "link_range_rad" in d else ("gap_range_m" if "gap_range_m" in d else None)
+        key = cls.RANGE_KEY if cls.RANGE_KEY in d else None
         if key is not None:
             rng = d[key]
             if not isinstance(rng, list) or len(rng) != n or not all(isinstance(r, list) and len(r) == 2 for r in rng):

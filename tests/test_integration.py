@@ -58,7 +58,7 @@ def test_lockstep_over_udp_multicast_equals_offline(tmp_path, law):
 @needs_netns
 def test_realtime_two_processes_track(tmp_path):
     """Real-time pacing at 100 Hz with the open-loop replay law (bias torques from
-    tests/data/replay_bias.csv), so the assertions are about pacing, not loop quality.
+    configs/controllers/replay_bias.csv), so the assertions are about pacing, not loop quality.
     100 Hz leaves a 10 ms budget per period, so the assertions hold on a slow machine too
     (one seen here ran Python 5x slower than usual and missed every 2 ms period); holding
     1 kHz in real time is the real-time issue's work."""

@@ -10,6 +10,8 @@ status flags and what an amplifier code does (`integrate`).
 """
 from __future__ import annotations
 
+import abc
+
 from typing import Callable
 
 import numpy as np
@@ -54,7 +56,7 @@ class RecordRows:
         return self.a[:self.n]
 
 
-class RigCoreBase:
+class RigCoreBase(abc.ABC):
     def __init__(self, codec, n_axes: int, period_s: float, delay_periods: int = 1,
                  watchdog_s: float = 0.05, lockstep: bool = True):
         self.codec = codec
@@ -224,9 +226,9 @@ class RigCoreBase:
         return self.enabled & (not self.watchdog_tripped) & (not self.amp_fault)
 
     # ------------------------------------------------------------------ periods
+    @abc.abstractmethod
     def integrate(self) -> None:
         """Integrate [t_k, t_k+1] with the applied (held) command; k is not advanced."""
-        raise NotImplementedError
 
     def advance(self) -> None:
         """Integrate [t_k, t_k+1] and move to period k+1 (lock-step and offline order:

@@ -104,7 +104,7 @@ laws:
     Gamma2: 1.0e-6
     source: Table 5.4 (kf1 = 0.003, kf2 = 0.01 where the printed table repeats itself)
   replay:
-    table: ../../tests/data/replay_bias.csv
+    table: replay_bias.csv               # t, tau_1..tau_4 (N m), packaged beside this file
     after_end: hold
   calibrate:                           # tendon-stiffness excitation (issue 5, controllers/calibrate.py)
     # links held at the pose of reset by PID; Table 5.1's gains are unstable at the low end of the

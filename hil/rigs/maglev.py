@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,9 @@ import numpy as np
 from controllers.maglev import (MaglevMeasurement, MaglevModel)
 from drivers.maglev import CurrentSensor, GapSensor, MaglevCodec, MaglevSensorAssembler, VoltageAmplifier
 from hil.control_core import ControllerCoreBase
+from hil.results import MaglevSummary
 from hil.rigs import MonitorView, RigKind
+from hil.supervisor import Limits
 from models.maglev import GapTrajectory
 from models.validate import as_float, no_extra_keys, require
 
@@ -118,7 +121,7 @@ class MaglevControllerCore(ControllerCoreBase):
         out.update(self.stamps())
         return out
 
-    def summary(self) -> dict:
+    def summary(self) -> MaglevSummary:
         res = self.results()
         t, e = res["t"], res["e"]
         late = t >= SETTLED_AFTER_S
@@ -213,6 +216,16 @@ def plot_maglev(out: Path, res: dict, title: str, truth: dict | None = None,
     return paths
 
 
+@dataclass(frozen=True)
+class MaglevLimits(Limits):
+    """limits: of the maglev: the shared ones, `gap_range_m` ([lo, hi] of the gap z in m) and
+    the largest plausible gap speed (a larger gap-code step is "implausible")."""
+
+    max_gap_speed_m_s: float = 2.0
+    RANGE_KEY: ClassVar[str] = "gap_range_m"
+    SPEED_KEYS: ClassVar[tuple[str, ...]] = ("max_gap_speed_m_s",)
+
+
 class MaglevKind(RigKind):
     """`kind: maglev` (Ch.6): model a MaglevModel, hardware a MaglevHardware, trajectory the
     validated trajectory mapping (each law gets its own GapTrajectory: the start gap is set at
@@ -239,7 +252,7 @@ class MaglevKind(RigKind):
         return Experiment(path=path, kind=self, name=str(d.get("name", path.stem)), rig_path=rig_path,
                           rig_dict=rig_dict, controller_path=ctrl_path, law=law, laws=laws, model=model,
                           hardware=hardware, trajectory=copy.deepcopy(traj), run=run, bus=dict(bus), raw=d,
-                          limits=limits_of(cdict, 1, ctrl_path))
+                          limits=limits_of(cdict, 1, ctrl_path, MaglevLimits))
 
     def rig_params(self, exp):
         from virtual_rig.maglev_plant import MaglevRigParams

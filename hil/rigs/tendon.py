@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from drivers.channels import Amplifier, Encoder, LoadCell
 from hil.rigs import MonitorView, RigKind
+from hil.supervisor import Limits
 from models.validate import ConfigError, as_float, as_vector, no_extra_keys, require
 
 
@@ -35,6 +37,17 @@ class Hardware:
         imax = as_float(d.get("current_limit_a", 11.0), f"{where}.current_limit_a", positive=True)
         return cls(Encoder(cpr=cpr), [LoadCell(g, z) for g, z in zip(gains, zeros)],
                    Amplifier(kt_nm_per_a=kt, i_max_a=imax))
+
+
+@dataclass(frozen=True)
+class TendonLimits(Limits):
+    """limits: of a tendon rig: the shared ones, `link_range_rad` (per link [lo, hi] rad) and
+    the largest plausible link and motor speeds (a larger encoder step is "implausible")."""
+
+    max_link_speed_rad_s: float = 100.0
+    max_motor_speed_rad_s: float = 1000.0
+    RANGE_KEY: ClassVar[str] = "link_range_rad"
+    SPEED_KEYS: ClassVar[tuple[str, ...]] = ("max_link_speed_rad_s", "max_motor_speed_rad_s")
 
 
 class TendonKind(RigKind):
@@ -69,7 +82,7 @@ class TendonKind(RigKind):
         return Experiment(path=path, kind=self, name=str(d.get("name", path.stem)), rig_path=rig_path,
                           rig_dict=rig_dict, controller_path=ctrl_path, law=law, laws=laws, model=model,
                           hardware=hardware, trajectory=traj, run=run, bus=dict(bus), raw=d,
-                          limits=limits_of(cdict, model.n, ctrl_path))
+                          limits=limits_of(cdict, model.n, ctrl_path, TendonLimits))
 
     # ---------------------------------------------------------------- rig side
     def rig_params(self, exp):
