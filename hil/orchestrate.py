@@ -9,15 +9,7 @@ import time
 from contextlib import ExitStack
 from pathlib import Path
 
-from hil.bus import (
-    MULTICAST_BUS,
-    BusError,
-    LoopbackHub,
-    describe,
-    private_netns_works,
-    resolve_auto,
-    vcan0_exists,
-)
+from hil.bus import MULTICAST_BUS, BusError, LoopbackHub, describe, private_netns_works, resolve_auto, vcan0_exists
 from hil.config import load_experiment
 from models.errors import FaultStop
 

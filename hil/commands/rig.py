@@ -10,14 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from hil.bus import describe, open_bus
-from hil.commands._options import (
-    cpu_s,
-    experiment,
-    experiment_options,
-    node_bus,
-    progress_printer,
-    realtime_setup,
-)
+from hil.commands._options import cpu_s, experiment, experiment_options, node_bus, progress_printer, realtime_setup
 from hil.kernels import warm_experiment
 from hil.orchestrate import ended_text
 

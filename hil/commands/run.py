@@ -8,13 +8,7 @@ from hil.bus import in_private_netns
 from hil.commands._options import experiment_options, explicit_bus, monitor_options
 from hil.config import load_experiment
 from hil.kernels import warm_experiment
-from hil.orchestrate import (
-    auto_transport,
-    run_two_processes,
-    start_monitor,
-    stop_monitor,
-    supervisor_cmd,
-)
+from hil.orchestrate import auto_transport, run_two_processes, start_monitor, stop_monitor, supervisor_cmd
 
 
 def add_parser(sub) -> None:
