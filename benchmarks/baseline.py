@@ -24,10 +24,14 @@ ROOT = Path(__file__).resolve().parents[1]
 BEFORE_COMPILED_CORE = "74ca12b"     # "Review: hil/faults.sensor_set_times ..." (interpreted core)
 
 _CHILD = r"""
-import json, sys, runpy
+import json, os, re, sys
 root, module_file, func, args = sys.argv[1], sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
 sys.path.insert(0, root)
-ns = runpy.run_path(module_file, run_name="_bench_child")
+src = open(module_file).read()
+if not os.path.isdir(os.path.join(root, "psfb_hil")):     # a tree from before the one import namespace:
+    src = re.sub(r"\bpsfb_hil\.", "", src)                # its packages were top-level (hil, models, ...)
+ns = {"__name__": "_bench_child", "__file__": module_file}
+exec(compile(src, module_file, "exec"), ns)
 print("@@RESULT@@" + json.dumps(ns[func](*args)))
 """
 

@@ -20,8 +20,8 @@ import argparse
 
 import dataclasses
 
-from hil.busload import experiment_busload, frame_bits_worst
-from hil.config import load_experiment, packaged_configs_dir
+from psfb_hil.hil.busload import experiment_busload, frame_bits_worst
+from psfb_hil.hil.config import load_experiment, packaged_configs_dir
 
 
 def main() -> int:

@@ -23,9 +23,9 @@ import time
 import numpy as np
 
 from cantools.autosar.end_to_end import compute_profile2_crc
-from drivers.frames import PROFILE2_CRC
-from hil.config import load_experiment
-from hil.offline import make_cores
+from psfb_hil.drivers.frames import PROFILE2_CRC
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.offline import make_cores
 
 
 def timed(fn, count: int) -> np.ndarray:
@@ -48,10 +48,10 @@ def main() -> int:
     ap.add_argument("--reference", action="store_true", help="cantools codecs instead of the compiled ones")
     ap.add_argument("--laws", default="pid,psfb", help="laws whose controller period is timed (comma-separated)")
     args = ap.parse_args()
-    from models.jit import warm_up
+    from psfb_hil.models.jit import warm_up
     warm_up()
     if args.reference:
-        from drivers import frames as fr
+        from psfb_hil.drivers import frames as fr
         for name in ("tendon_rig", "maglev"):
             cdb = fr.compiled_dbc(name)
             cdb.compiled = [False] * len(cdb.compiled)

@@ -27,8 +27,8 @@ from collections import Counter
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from hil.config import load_experiment   # noqa: E402
-from models.validate import ConfigError  # noqa: E402
+from psfb_hil.hil.config import load_experiment   # noqa: E402
+from psfb_hil.models.validate import ConfigError  # noqa: E402
 
 
 def one_run(config: str, law: str, late: float, seed: int, duration: float, rule: str):

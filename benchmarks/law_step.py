@@ -26,11 +26,11 @@ LAWS = ("pid", "feedforward", "psfb-thesis", "psfb", "calibrate")
 
 def measure(config: str, steps: int) -> dict:
     """{law: [median us, p99 us]} (self-contained: also runs on an old tree)."""
-    from hil.config import load_experiment
-    from models.signals import TendonMeasurement
-    from virtual_rig.tendon_plant import TendonPlant
+    from psfb_hil.hil.config import load_experiment
+    from psfb_hil.models.signals import TendonMeasurement
+    from psfb_hil.virtual_rig.tendon_plant import TendonPlant
     try:
-        from hil.kernels import ensure_compiled
+        from psfb_hil.hil.kernels import ensure_compiled
         ensure_compiled(quiet=True)
     except ImportError:
         pass

@@ -20,9 +20,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil.config import load_experiment_dict, resolve_config_path  # noqa: E402
-from hil.sweep import run_sweep  # noqa: E402
-from hil.sweep_spec import load_spec  # noqa: E402
+from psfb_hil.hil.config import load_experiment_dict, resolve_config_path  # noqa: E402
+from psfb_hil.hil.sweep import run_sweep  # noqa: E402
+from psfb_hil.hil.sweep_spec import load_spec  # noqa: E402
 
 
 def rows_of(spec_name: str, trajectory: str, duration: float, jobs: int) -> list[dict]:

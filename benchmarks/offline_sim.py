@@ -39,10 +39,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil.config import load_experiment  # noqa: E402
-from hil.offline import make_cores, n_periods, run_offline  # noqa: E402
-from models.jit import JIT_ENABLED, warm_up  # noqa: E402
-from virtual_rig.tendon_plant import TendonPlant  # noqa: E402
+from psfb_hil.hil.config import load_experiment  # noqa: E402
+from psfb_hil.hil.offline import make_cores, n_periods, run_offline  # noqa: E402
+from psfb_hil.models.jit import JIT_ENABLED, warm_up  # noqa: E402
+from psfb_hil.virtual_rig.tendon_plant import TendonPlant  # noqa: E402
 
 
 def loop_wall(exp) -> tuple[float, float, object]:
@@ -99,7 +99,7 @@ def whole_processes(config: str, law: str) -> tuple[float, float, float, float]:
     walls, cpus = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for dur in (61, 1):
-            cmd = [sys.executable, "-m", "hil", "sim", "--config", config, "--controller", law,
+            cmd = [sys.executable, "-m", "psfb_hil", "sim", "--config", config, "--controller", law,
                    "--duration", str(dur), "--out", str(Path(tmp) / f"d{dur}"), "--no-plot", "--quiet"]
             r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()

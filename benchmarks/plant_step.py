@@ -19,13 +19,13 @@ from contextlib import contextmanager
 
 import numpy as np
 
-import controllers.maglev as law_mod
-import models.maglev as maglev_model
-import virtual_rig.maglev_plant as maglev_mod
-import virtual_rig.tendon_plant as tendon_mod
-from controllers.maglev import MaglevMeasurement
-from hil.config import load_experiment
-from models.jit import JIT_ENABLED, py, warm_up
+import psfb_hil.controllers.maglev as law_mod
+import psfb_hil.models.maglev as maglev_model
+import psfb_hil.virtual_rig.maglev_plant as maglev_mod
+import psfb_hil.virtual_rig.tendon_plant as tendon_mod
+from psfb_hil.controllers.maglev import MaglevMeasurement
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.models.jit import JIT_ENABLED, py, warm_up
 
 
 @contextmanager

@@ -25,8 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from hil.config import load_experiment  # noqa: E402
-from hil.offline import run_offline  # noqa: E402
+from psfb_hil.hil.config import load_experiment  # noqa: E402
+from psfb_hil.hil.offline import run_offline  # noqa: E402
 
 RIGS = {"tendon-2link-4motor": "Ch.5, 2 links / 4 motors", "tendon-1link-2tendon": "Ch.5, 1 link / 2 tendons",
         "tendon-2link-6tendon": "Ch.4, 2 links / 6 tendons"}
@@ -69,8 +69,8 @@ def robustness(duration: float, jobs: int) -> None:
     cases; its settle time is the second half of the run)."""
     import tempfile
 
-    from hil.sweep import run_sweep
-    from hil.sweep_spec import load_spec
+    from psfb_hil.hil.sweep import run_sweep
+    from psfb_hil.hil.sweep_spec import load_spec
 
     spec = load_spec(ROOT / "configs" / "sweeps" / "psfb-robustness.yaml")
     spec.duration_s, spec.settle_s = duration, duration / 2

@@ -89,7 +89,7 @@ def run_one(config: Path, law: str, mode: str, duration: float, period: float, o
         exp_path = f.name
     page = None
     try:
-        cmd = [sys.executable, "-m", "hil", "run", "--config", exp_path, "--out", str(out)]
+        cmd = [sys.executable, "-m", "psfb_hil", "run", "--config", exp_path, "--out", str(out)]
         if monitor:
             port = 5000 + os.getpid() % 1000
             cmd += ["--monitor", "--monitor-port", str(port)]
@@ -110,7 +110,7 @@ def run_one(config: Path, law: str, mode: str, duration: float, period: float, o
         # a run the controller stopped on a fault: its timing up to the fault, from the nodes' files
         import numpy as np
         sys.path.insert(0, str(ROOT))
-        from hil.timing import timing_summary
+        from psfb_hil.hil.timing import timing_summary
         s["timing"] = timing_summary(dict(np.load(out / "rig_timing.npz")), dict(np.load(out / "results.npz")),
                                      period, "realtime")
         s["timing_up_to_fault"] = True

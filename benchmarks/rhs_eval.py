@@ -27,11 +27,11 @@ CASES = (("ch4-psfb-continuous", "psfb-thesis"), ("ch5-psfb-stable-continuous", 
 
 def measure(evals: int) -> dict:
     """{config: [median us, p99 us, states]} (self-contained: also runs on an old tree)."""
-    from hil.config import load_experiment
-    from hil.continuous import ClosedLoop
-    from virtual_rig.tendon_plant import TendonPlant
+    from psfb_hil.hil.config import load_experiment
+    from psfb_hil.hil.continuous import ClosedLoop
+    from psfb_hil.virtual_rig.tendon_plant import TendonPlant
     try:
-        from hil.kernels import ensure_compiled
+        from psfb_hil.hil.kernels import ensure_compiled
         ensure_compiled(quiet=True)
     except ImportError:
         pass

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from hil.faults import sensor_set_times   # noqa: E402  (what the suite itself reads)
+from psfb_hil.hil.faults import sensor_set_times   # noqa: E402  (what the suite itself reads)
 
 
 def main() -> int:

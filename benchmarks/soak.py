@@ -51,14 +51,14 @@ def descendants(pid: int) -> list[int]:
 
 
 def node_of(pid: int) -> str | None:
-    """'rig' or 'control' for a `python -m hil rig|control ...` process, else None."""
+    """'rig' or 'control' for a `python -m psfb_hil rig|control ...` process, else None."""
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
             argv = f.read().split(b"\0")
     except OSError:
         return None
     for i, a in enumerate(argv[:-1]):
-        if a == b"hil" and i > 0 and argv[i - 1] == b"-m" and argv[i + 1] in (b"rig", b"control"):
+        if a == b"psfb_hil" and i > 0 and argv[i - 1] == b"-m" and argv[i + 1] in (b"rig", b"control"):
             return argv[i + 1].decode()
     return None
 
@@ -104,7 +104,7 @@ def main() -> int:
     samples: dict[str, list[tuple[float, int]]] = {"rig": [], "control": []}
     t0 = time.monotonic()
     try:
-        p = subprocess.Popen([sys.executable, "-m", "hil", "run", "--config", cfg, "--out", str(out), "--no-plot"],
+        p = subprocess.Popen([sys.executable, "-m", "psfb_hil", "run", "--config", cfg, "--out", str(out), "--no-plot"],
                              cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True)
         while p.poll() is None:

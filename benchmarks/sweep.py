@@ -23,8 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from hil.sweep import run_sweep  # noqa: E402
-from hil.sweep_spec import load_spec  # noqa: E402
+from psfb_hil.hil.sweep import run_sweep  # noqa: E402
+from psfb_hil.hil.sweep_spec import load_spec  # noqa: E402
 
 
 def main(argv=None) -> None:

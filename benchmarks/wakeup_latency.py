@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from drivers.realtime import hold_cpu_latency, release_cpu_latency   # noqa: E402
+from psfb_hil.drivers.realtime import hold_cpu_latency, release_cpu_latency   # noqa: E402
 
 
 def steal_s() -> float:

@@ -13,11 +13,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from models.jit import kernel, register_warmup
-from models.signals import TendonCommand, TendonMeasurement
-from models.tendon import LINK_MODELS, LinkModel, positive_null_vector
-from models.trajectory import Trajectory
-from models.validate import (ConfigError, as_float, as_matrix, as_vector, no_extra_keys,
+from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.models.signals import TendonCommand, TendonMeasurement
+from psfb_hil.models.tendon import LINK_MODELS, LinkModel, positive_null_vector
+from psfb_hil.models.trajectory import Trajectory
+from psfb_hil.models.validate import (ConfigError, as_float, as_matrix, as_vector, no_extra_keys,
                              require)
 
 # every law of every rig kind, by its YAML name; each class carries `registry_name` and

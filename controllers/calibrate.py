@@ -30,12 +30,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import register
-from controllers.pid import PID, pid_advance, pid_tensions
-from models.jit import kernel, vec
-from models.signals import TendonCommand, TendonMeasurement
-from models.trajectory import SineRamp, Trajectory
-from models.validate import ConfigError, as_float, as_vector
+from psfb_hil.controllers.base import register
+from psfb_hil.controllers.pid import PID, pid_advance, pid_tensions
+from psfb_hil.models.jit import kernel, vec
+from psfb_hil.models.signals import TendonCommand, TendonMeasurement
+from psfb_hil.models.trajectory import SineRamp, Trajectory
+from psfb_hil.models.validate import ConfigError, as_float, as_vector
 
 
 @kernel

@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import Controller
-from models.signals import TendonCommand, TendonMeasurement
-from models.validate import ConfigError
+from psfb_hil.controllers.base import Controller
+from psfb_hil.models.signals import TendonCommand, TendonMeasurement
+from psfb_hil.models.validate import ConfigError
 
 
 class StateLayout:

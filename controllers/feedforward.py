@@ -27,14 +27,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import Controller, add_bias_into, register
-from controllers.link_kernels import (LAW0, law_pack, link_args, link_rates_into, link_tension_into,
+from psfb_hil.controllers.base import Controller, add_bias_into, register
+from psfb_hil.controllers.link_kernels import (LAW0, law_pack, link_args, link_rates_into, link_tension_into,
                                       model_args, phi_hat_into, promote)
-from models.jit import kernel, vec
-from models.tendon import regressor_dot_into, regressor_into
-from models.trajectory import traj_rows
-from models.signals import TendonCommand, TendonMeasurement
-from models.validate import ConfigError, as_matrix, gain
+from psfb_hil.models.jit import kernel, vec
+from psfb_hil.models.tendon import regressor_dot_into, regressor_into
+from psfb_hil.models.trajectory import traj_rows
+from psfb_hil.models.signals import TendonCommand, TendonMeasurement
+from psfb_hil.models.validate import ConfigError, as_matrix, gain
 
 
 def symmetric_positive_definite(raw, where: str, n: int) -> np.ndarray:

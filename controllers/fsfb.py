@@ -47,15 +47,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import add_bias_into, register
-from controllers.continuous import ContinuousLaw, StateLayout
-from controllers.link_kernels import promote
-from models.jit import kernel, register_warmup
-from models.signals import TendonCommand, TendonMeasurement
-from models.tendon import (ONE_LINK, regressor_dot_into, regressor_into, tendon_elongation,
+from psfb_hil.controllers.base import add_bias_into, register
+from psfb_hil.controllers.continuous import ContinuousLaw, StateLayout
+from psfb_hil.controllers.link_kernels import promote
+from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.models.signals import TendonCommand, TendonMeasurement
+from psfb_hil.models.tendon import (ONE_LINK, regressor_dot_into, regressor_into, tendon_elongation,
                            tendon_inverse_into)
-from models.trajectory import sine_ramp_rows
-from models.validate import ConfigError, as_float, as_vector, gain
+from psfb_hil.models.trajectory import sine_ramp_rows
+from psfb_hil.models.validate import ConfigError, as_float, as_vector, gain
 
 CS_H = 1e-30
 DEFAULT_VELOCITY_CUTOFF = 500.0

@@ -29,17 +29,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import register
-from controllers.continuous import ContinuousLaw, StateLayout
-from controllers.base import add_bias_into
-from controllers.feedforward import symmetric_positive_definite
-from controllers.fsfb import DEFAULT_VELOCITY_CUTOFF, bias_jac_times_into
-from controllers.psfb import actuator_filter_matrix
-from controllers.psfb_sampled import actuator_gains, actuator_step_into
-from models.jit import kernel, register_warmup
-from models.signals import TendonMeasurement
-from models.tendon import regressor_dot_into, regressor_into
-from models.validate import ConfigError, as_float, as_vector, gain
+from psfb_hil.controllers.base import register
+from psfb_hil.controllers.continuous import ContinuousLaw, StateLayout
+from psfb_hil.controllers.base import add_bias_into
+from psfb_hil.controllers.feedforward import symmetric_positive_definite
+from psfb_hil.controllers.fsfb import DEFAULT_VELOCITY_CUTOFF, bias_jac_times_into
+from psfb_hil.controllers.psfb import actuator_filter_matrix
+from psfb_hil.controllers.psfb_sampled import actuator_gains, actuator_step_into
+from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.models.signals import TendonMeasurement
+from psfb_hil.models.tendon import regressor_dot_into, regressor_into
+from psfb_hil.models.validate import ConfigError, as_float, as_vector, gain
 
 
 @kernel

@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import bias_terms_into
-from models.jit import Pack, kernel, mat, vec
-from models.tendon import regressor_dot_into, regressor_into
+from psfb_hil.controllers.base import bias_terms_into
+from psfb_hil.models.jit import Pack, kernel, mat, vec
+from psfb_hil.models.tendon import regressor_dot_into, regressor_into
 
 
 @kernel

@@ -59,10 +59,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from controllers.base import register
-from models.jit import kernel, register_warmup
-from models.maglev import G, GapTrajectory, backemf_factor, flux_constant, gap_reference, inductance
-from models.validate import ConfigError, as_float, no_extra_keys, require
+from psfb_hil.controllers.base import register
+from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.models.maglev import G, GapTrajectory, backemf_factor, flux_constant, gap_reference, inductance
+from psfb_hil.models.validate import ConfigError, as_float, no_extra_keys, require
 
 def register_maglev(name: str):
     """A maglev law in the one law registry (controllers.base.REGISTRY), kind "maglev"."""
@@ -296,7 +296,7 @@ class MaglevPSFB:
 def make_maglev_controller(name: str, model: MaglevModel, gains: dict, trajectory: GapTrajectory,
                            period_s: float, where: str = "gains"):
     """A maglev law (controllers.base.make_law of kind "maglev")."""
-    from controllers.base import make_law
+    from psfb_hil.controllers.base import make_law
     return make_law(name, "maglev", model, gains, trajectory, period_s, where=where)
 
 

@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import Controller, add_bias_into, register
-from models.jit import Pack, kernel, mat, register_warmup, vec
-from models.signals import TendonCommand, TendonMeasurement
-from models.trajectory import traj_rows
-from models.validate import as_float, gain
+from psfb_hil.controllers.base import Controller, add_bias_into, register
+from psfb_hil.models.jit import Pack, kernel, mat, register_warmup, vec
+from psfb_hil.models.signals import TendonCommand, TendonMeasurement
+from psfb_hil.models.trajectory import traj_rows
+from psfb_hil.models.validate import as_float, gain
 
 
 @kernel
@@ -138,7 +138,7 @@ class PID(Controller):
 
 
 def _warm():
-    from models.trajectory import SineRamp, Trajectory
+    from psfb_hil.models.trajectory import SineRamp, Trajectory
     tr = Trajectory([SineRamp(0.5, 1.0, 1.0, 3)] * 2)
     jj = np.ones((4, 2))
     pk = Pack([np.ones(2), np.ones(2), np.ones(2), jj, np.ones(4), np.ones(4), [1.0, 0.5, 0.2], [1.0, 0.5, 1e-3]])

@@ -32,15 +32,15 @@ import abc
 
 import numpy as np
 
-from controllers.base import register
-from controllers.continuous import ContinuousLaw, StateLayout, complex_step
-from controllers.feedforward import LinkFilterAdaptation
-from controllers import psfb_kernels as K
-from controllers.link_kernels import LAW0, desired_tension_into, law_pack, promote
-from models.jit import Pack
-from models.signals import TendonCommand, TendonMeasurement
-from models.tendon import tendon_elongation
-from models.validate import as_float, gain
+from psfb_hil.controllers.base import register
+from psfb_hil.controllers.continuous import ContinuousLaw, StateLayout, complex_step
+from psfb_hil.controllers.feedforward import LinkFilterAdaptation
+from psfb_hil.controllers import psfb_kernels as K
+from psfb_hil.controllers.link_kernels import LAW0, desired_tension_into, law_pack, promote
+from psfb_hil.models.jit import Pack
+from psfb_hil.models.signals import TendonCommand, TendonMeasurement
+from psfb_hil.models.tendon import tendon_elongation
+from psfb_hil.models.validate import as_float, gain
 
 CS_H = 1e-30
 
@@ -335,7 +335,7 @@ def link_loop_matrix(lk, mass: np.ndarray, fd: np.ndarray) -> np.ndarray:
 
 
 def psfb_gain_conditions(law: PSFB, rig) -> list[str]:
-    from virtual_rig.tendon_plant import TendonPlant
+    from psfb_hil.virtual_rig.tendon_plant import TendonPlant
     lk, name = law.link, law.registry_name
     lm = rig.link_model
     lines = []
@@ -361,7 +361,7 @@ def psfb_gain_conditions(law: PSFB, rig) -> list[str]:
     if margin > 0:
         kn = 5.0 / (4.0 * margin)
         plant = TendonPlant(rig)
-        from virtual_rig.tendon_plant import measure
+        from psfb_hil.virtual_rig.tendon_plant import measure
         x0 = plant.initial_state()
         meas = measure(plant, 0.0, x0)
         xc = law.initial_state(0.0, meas)

@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import bias_terms_into
-from controllers.link_kernels import (LAW0, desired_tension_into, link_args, link_rates_into, model_args,
+from psfb_hil.controllers.base import bias_terms_into
+from psfb_hil.controllers.link_kernels import (LAW0, desired_tension_into, link_args, link_rates_into, model_args,
                                       phi_hat_into)
-from models.jit import kernel, mat, vec
-from models.tendon import regressor_dot_into, regressor_into, tendon_inverse_into
-from models.trajectory import traj_rows
+from psfb_hil.models.jit import kernel, mat, vec
+from psfb_hil.models.tendon import regressor_dot_into, regressor_into, tendon_inverse_into
+from psfb_hil.models.trajectory import traj_rows
 
 CS_H = 1e-30
 

@@ -40,16 +40,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import bias_terms_into, register
-from controllers.continuous import StateLayout
-from controllers.link_kernels import (desired_tension_into, link_rates_into, link_tension_into,
+from psfb_hil.controllers.base import bias_terms_into, register
+from psfb_hil.controllers.continuous import StateLayout
+from psfb_hil.controllers.link_kernels import (desired_tension_into, link_rates_into, link_tension_into,
                                       phi_hat_into, promote)
-from controllers.psfb import AdaptiveLinkLaw
-from models.jit import kernel, register_warmup
-from models.signals import TendonCommand, TendonMeasurement
-from models.tendon import regressor_dot_into, regressor_into, tendon_inverse_into
-from models.trajectory import sine_ramp_rows
-from models.validate import as_float, as_vector, gain
+from psfb_hil.controllers.psfb import AdaptiveLinkLaw
+from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.models.signals import TendonCommand, TendonMeasurement
+from psfb_hil.models.tendon import regressor_dot_into, regressor_into, tendon_inverse_into
+from psfb_hil.models.trajectory import sine_ramp_rows
+from psfb_hil.models.validate import as_float, as_vector, gain
 
 CS_H = 1e-30
 

@@ -39,16 +39,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import register
-from controllers.continuous import StateLayout
-from controllers.link_kernels import (LAW0, desired_tension_into, law_pack, link_args, link_rates_into,
+from psfb_hil.controllers.base import register
+from psfb_hil.controllers.continuous import StateLayout
+from psfb_hil.controllers.link_kernels import (LAW0, desired_tension_into, law_pack, link_args, link_rates_into,
                                       model_args, phi_hat_into, tension_ceiling_into)
-from controllers.psfb import AdaptiveLinkLaw, actuator_filter_matrix
-from models.jit import Pack, kernel, mat, vec
-from models.signals import TendonCommand, TendonMeasurement
-from models.tendon import regressor_into, tendon_inverse_into
-from models.trajectory import traj_rows
-from models.validate import ConfigError, as_float, gain
+from psfb_hil.controllers.psfb import AdaptiveLinkLaw, actuator_filter_matrix
+from psfb_hil.models.jit import Pack, kernel, mat, vec
+from psfb_hil.models.signals import TendonCommand, TendonMeasurement
+from psfb_hil.models.tendon import regressor_into, tendon_inverse_into
+from psfb_hil.models.trajectory import traj_rows
+from psfb_hil.models.validate import ConfigError, as_float, gain
 
 
 # anti_windup gain: what holds while the demand is scaled by the ceiling or a torque is over tau_max

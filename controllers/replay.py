@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.base import Controller, register
-from models.signals import TendonCommand, TendonMeasurement
-from models.validate import ConfigError, require
+from psfb_hil.controllers.base import Controller, register
+from psfb_hil.models.signals import TendonCommand, TendonMeasurement
+from psfb_hil.models.validate import ConfigError, require
 
 
 def load_torque_table(path: Path, m: int) -> tuple[np.ndarray, np.ndarray]:

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.jit import kernel
+from psfb_hil.models.jit import kernel
 
 # classes, in the order of drivers/frames.py FRAME_CLASSES
 C_OK, C_CRC, C_DLC, C_UNKNOWN, C_REPEATED, C_RANGE, C_IMPLAUSIBLE = range(7)

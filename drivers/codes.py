@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from enum import IntEnum
 
-from models.errors import ConfigError
+from psfb_hil.models.errors import ConfigError
 
 
 class RigState(IntEnum):

@@ -45,9 +45,9 @@ import crccheck
 import numpy as np
 from cantools.autosar.end_to_end import compute_profile2_crc
 
-from drivers import codec_kernels as ck
-from drivers.codes import check_dbc
-from models.jit import kernel, register_warmup
+from psfb_hil.drivers import codec_kernels as ck
+from psfb_hil.drivers.codes import check_dbc
+from psfb_hil.models.jit import kernel, register_warmup
 
 
 class Profile2Crc:
@@ -92,7 +92,7 @@ def dbc_path(name: str) -> Path:
     .dbc: that file)."""
     if str(name).endswith(".dbc"):
         return Path(name)
-    res = resources.files("dbc").joinpath(f"{name}.dbc")
+    res = resources.files("psfb_hil.dbc").joinpath(f"{name}.dbc")
     return Path(str(res))
 
 

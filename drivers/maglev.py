@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from drivers.frames import FrameSet, SetAssembler
+from psfb_hil.drivers.frames import FrameSet, SetAssembler
 
 DBC_NAME = "maglev"
 FD_DBC_NAME = "maglev_fd"

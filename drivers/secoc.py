@@ -47,7 +47,7 @@ import secrets
 import stat
 from pathlib import Path
 
-from models.validate import ConfigError
+from psfb_hil.models.validate import ConfigError
 
 KEY_BYTES = 16
 MAC_BYTES = 8

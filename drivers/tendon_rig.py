@@ -13,10 +13,10 @@ import math
 import can
 import numpy as np
 
-from drivers.channels import Amplifier, Encoder, LoadCell
-from drivers import codec_kernels as ck
-from drivers.frames import FrameSet, SetAssembler
-from models.jit import kernel, register_warmup
+from psfb_hil.drivers.channels import Amplifier, Encoder, LoadCell
+from psfb_hil.drivers import codec_kernels as ck
+from psfb_hil.drivers.frames import FrameSet, SetAssembler
+from psfb_hil.models.jit import kernel, register_warmup
 
 DBC_NAME = "tendon_rig"
 MAX_LINKS = 2
@@ -310,7 +310,7 @@ class SensorAssembler(SetAssembler):
 
 
 def _warm_up() -> None:
-    from drivers.frames import FrameClassifier
+    from psfb_hil.drivers.frames import FrameClassifier
     enc, cells = Encoder(), [LoadCell() for _ in range(4)]
     codec = TendonRigCodec(2, 4, enc, cells, Amplifier())
     asm = SensorAssembler(codec)

@@ -1,5 +1,5 @@
 import sys
 
-from hil.cli import main
+from psfb_hil.hil.cli import main
 
 sys.exit(main())

@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil.config import Experiment
-from hil.continuous import measure
-from virtual_rig.tendon_plant import TendonPlant
+from psfb_hil.hil.config import Experiment
+from psfb_hil.hil.continuous import measure
+from psfb_hil.virtual_rig.tendon_plant import TendonPlant
 
 
 MARGINAL = 1e-5      # |mu| within 1 +- this: an integrator (e.g. an unexcited adaptation state)

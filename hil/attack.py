@@ -1,7 +1,7 @@
 """A third node on the bus for `hil faults`' security scenarios (issue 20 item 2):
 
-    python -m hil.attack spoof  --config C --bus-json B --at-periods 500 --out DIR
-    python -m hil.attack replay --config C --bus-json B --at-periods 500 --out DIR
+    python -m psfb_hil.hil.attack spoof  --config C --bus-json B --at-periods 500 --out DIR
+    python -m psfb_hil.hil.attack replay --config C --bus-json B --at-periods 500 --out DIR
 
 spoof   a node without the key: from the rig's sensor set number `at-periods` on it answers
         every sensor set with a well-formed, E2E-valid amplifier command for that set's
@@ -27,7 +27,7 @@ QUIET_S = 0.5
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hil.attack")
+    ap = argparse.ArgumentParser(prog="python -m psfb_hil.hil.attack")
     ap.add_argument("mode", choices=("spoof", "replay"))
     ap.add_argument("--config", required=True)
     ap.add_argument("--bus-json", required=True)
@@ -36,8 +36,8 @@ def main(argv=None) -> int:
     ap.add_argument("--startup-s", type=float, default=120.0)
     args = ap.parse_args(argv)
 
-    from hil.bus import for_experiment, open_bus
-    from hil.config import load_experiment
+    from psfb_hil.hil.bus import for_experiment, open_bus
+    from psfb_hil.hil.config import load_experiment
     exp = load_experiment(args.config)
     codec = exp.controller_codec()
     fs = codec.frames

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import can
 
-from models.errors import NodeError
-from models.validate import ConfigError
+from psfb_hil.models.errors import NodeError
+from psfb_hil.models.validate import ConfigError
 
 
 class BusError(NodeError):

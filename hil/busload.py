@@ -36,8 +36,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from drivers.frames import FrameSet
-from drivers.tendon_rig import DBC_NAME, Layout
+from psfb_hil.drivers.frames import FrameSet
+from psfb_hil.drivers.tendon_rig import DBC_NAME, Layout
 
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 FD_ARB_BITS = {False: 17, True: 36}          # SOF .. BRS: 11-bit / 29-bit id

@@ -22,7 +22,7 @@ covariance σ² (JᵀJ)⁻¹ at the solution, σ² = RSS/(N − 3) of the inlier
 from __future__ import annotations
 
 import numpy as np
-from models.errors import ConfigError
+from psfb_hil.models.errors import ConfigError
 
 
 def curve(l, s2, s3):
@@ -105,7 +105,7 @@ def extract_samples(frames, exp) -> dict:
     counted as a gap of 16 (only counted; the samples are unaffected); the
     encoder unwrapping stays valid across a gap as long as no encoder moved by half its
     16-bit wire range (1.6 revolutions) during it."""
-    from drivers.channels import EncoderUnwrapper
+    from psfb_hil.drivers.channels import EncoderUnwrapper
 
     codec = exp.controller_codec()
     lay = codec.layout

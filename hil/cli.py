@@ -14,8 +14,8 @@ import signal
 import sys
 import traceback
 
-from hil.commands import build_parser
-from models.errors import HilError
+from psfb_hil.hil.commands import build_parser
+from psfb_hil.models.errors import HilError
 
 
 def _raise_interrupt(signum, frame):
@@ -27,7 +27,7 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         if args.needs_kernels:
-            from hil.kernels import ensure_compiled
+            from psfb_hil.hil.kernels import ensure_compiled
             ensure_compiled()
         return args.func(args)
     except HilError as exc:

@@ -30,15 +30,15 @@ from typing import Any
 
 import yaml
 
-from hil.rigs import DEFAULT_KIND, RigKind, rig_kind
-from hil.supervisor import Limits, SupervisionSettings, Supervisor
-from models.validate import ConfigError, as_float, no_extra_keys, require
+from psfb_hil.hil.rigs import DEFAULT_KIND, RigKind, rig_kind
+from psfb_hil.hil.supervisor import Limits, SupervisionSettings, Supervisor
+from psfb_hil.models.validate import ConfigError, as_float, no_extra_keys, require
 
 PACINGS = ("lockstep", "realtime")
 
 
 def packaged_configs_dir() -> Path:
-    return Path(str(resources.files("configs")))
+    return Path(str(resources.files("psfb_hil.configs")))
 
 
 def resolve_config_path(name: str | Path) -> Path:
@@ -228,11 +228,11 @@ class Experiment:
 
     def secoc_offsets(self, codec) -> dict:
         """{frame id: trailer offset} of the frames SecOC protects: commands and enables."""
-        from drivers.secoc import protected_offsets
+        from psfb_hil.drivers.secoc import protected_offsets
         return protected_offsets(codec.frames, list(codec.layout.command_messages) + ["CTRL_AmpEnable"])
 
     def supervisor(self, codec) -> Supervisor:
-        from hil.control_core import sensor_cycles
+        from psfb_hil.hil.control_core import sensor_cycles
         return Supervisor(self.run.supervision, self.limits, self.run.period_s, sensor_cycles(codec, self.run.period_s),
                           timeouts_active=self.run.pacing == "realtime")
 

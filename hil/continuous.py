@@ -24,10 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from controllers.continuous import ContinuousLaw
-from hil.config import Experiment
-from models.validate import ConfigError, as_float, no_extra_keys
-from virtual_rig.tendon_plant import TendonPlant, measure, tendon_rhs_k, tendon_tension_k
+from psfb_hil.controllers.continuous import ContinuousLaw
+from psfb_hil.hil.config import Experiment
+from psfb_hil.models.validate import ConfigError, as_float, no_extra_keys
+from psfb_hil.virtual_rig.tendon_plant import TendonPlant, measure, tendon_rhs_k, tendon_tension_k
 
 METHODS = ("LSODA", "Radau", "BDF", "RK45", "DOP853")
 

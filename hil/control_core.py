@@ -11,19 +11,19 @@ import time
 
 import numpy as np
 
-from controllers.base import Controller
-from drivers.canio import new_transport_counts, transport_summary
-from drivers import codec_kernels as ck
-from drivers.frames import (A_BAD, A_COUNTER, A_OK, A_SLOT, FRAME_CLASSES, FrameClassifier,
+from psfb_hil.controllers.base import Controller
+from psfb_hil.drivers.canio import new_transport_counts, transport_summary
+from psfb_hil.drivers import codec_kernels as ck
+from psfb_hil.drivers.frames import (A_BAD, A_COUNTER, A_OK, A_SLOT, FRAME_CLASSES, FrameClassifier,
                             feed_ok_kernel)
-from drivers.tendon_rig import (SensorAssembler, TendonRigCodec, command_codes_kernel, pack_channels,
+from psfb_hil.drivers.tendon_rig import (SensorAssembler, TendonRigCodec, command_codes_kernel, pack_channels,
                                 sensor_values)
-from drivers.codes import CtrlState
-from hil.results import CoreSummary, LinkSummary, TendonSummary
-from hil.supervisor import FAULT_CODES, Limits, SupervisionSettings, Supervisor, all_finite, sup_frame, sup_measure
-from models.jit import Pack, cube, kernel, mat, register_warmup, vec
-from models.signals import TendonMeasurement
-from models.trajectory import SineRamp, Trajectory, traj_rows
+from psfb_hil.drivers.codes import CtrlState
+from psfb_hil.hil.results import CoreSummary, LinkSummary, TendonSummary
+from psfb_hil.hil.supervisor import FAULT_CODES, Limits, SupervisionSettings, Supervisor, all_finite, sup_frame, sup_measure
+from psfb_hil.models.jit import Pack, cube, kernel, mat, register_warmup, vec
+from psfb_hil.models.signals import TendonMeasurement
+from psfb_hil.models.trajectory import SineRamp, Trajectory, traj_rows
 
 CTRL_STATES = {s.name: int(s) for s in CtrlState}          # CTRL_Status.State by name
 
@@ -521,7 +521,7 @@ class TendonControllerCore(ControllerCoreBase):
 def _warm_up() -> None:
     """Compile (or load) the core's kernels for the argument types the nodes pass: a frame's
     data as bytearray (python-can) and bytes (replay, tests), the classifier's state array."""
-    from drivers.channels import Amplifier, Encoder, LoadCell
+    from psfb_hil.drivers.channels import Amplifier, Encoder, LoadCell
     codec = TendonRigCodec(2, 4, Encoder(), [LoadCell() for _ in range(4)], Amplifier())
     clf = FrameClassifier(codec.frames)
     asm = SensorAssembler(codec)

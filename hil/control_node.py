@@ -7,11 +7,11 @@ from pathlib import Path
 
 import can
 
-from drivers.canio import TxQueueFull, count_error_frame, is_bus_off, send_frame
-from drivers.realtime import after_warmup
-from hil.control_core import TendonControllerCore
-from models.errors import NodeError
-from models.validate import ConfigError
+from psfb_hil.drivers.canio import TxQueueFull, count_error_frame, is_bus_off, send_frame
+from psfb_hil.drivers.realtime import after_warmup
+from psfb_hil.hil.control_core import TendonControllerCore
+from psfb_hil.models.errors import NodeError
+from psfb_hil.models.validate import ConfigError
 
 
 class ControlNodeError(NodeError):

@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.frames import dbc_path
-from hil.replay import LogError, read_log
-from models.errors import ConfigError
+from psfb_hil.drivers.frames import dbc_path
+from psfb_hil.hil.replay import LogError, read_log
+from psfb_hil.models.errors import ConfigError
 
 # units of the results' columns (hil/results.py and the maglev's record)
 RESULT_UNITS = {"q": "rad", "q_d": "rad", "e": "rad", "theta": "rad", "tension": "N", "tau": "N m",

@@ -54,7 +54,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from models.validate import ConfigError
+from psfb_hil.models.validate import ConfigError
 
 CONFIG = "faults-tendon-1khz"
 LAW_KINDS = ("law-nan", "law-raise", "setpoint", "command-range")
@@ -64,7 +64,7 @@ STARTUP_S = 120.0               # the harness waits this long for the nodes (run
 
 def inject_law(core, specs: list[str]) -> None:
     """Wrap the controller core's law: from run time T it returns NaN or raises."""
-    from virtual_rig.injection import parse_specs
+    from psfb_hil.virtual_rig.injection import parse_specs
     faults = parse_specs(specs, LAW_KINDS)
     law = core.law
     core.injections = []
@@ -158,11 +158,11 @@ class Profile:
 
 
 def load_profile(config: str = CONFIG, law: str | None = None) -> Profile:
-    from hil.config import load_experiment
-    from hil.control_core import sensor_cycles
+    from psfb_hil.hil.config import load_experiment
+    from psfb_hil.hil.control_core import sensor_cycles
     exp = load_experiment(config)
     if "faults" not in exp.kind.capabilities:
-        from hil.rigs import kinds_with
+        from psfb_hil.hil.rigs import kinds_with
         raise ConfigError(f"hil faults: {config} is a {exp.kind} experiment; the suite runs on a "
                           f"{' or '.join(kinds_with('faults'))} rig")
     if law is not None:
@@ -314,7 +314,7 @@ def frames_lost(sender_log: Path, receiver_log: Path, t_ref_wall: float, margin_
 
 def _spawn(args, log_path: Path):
     f = open(log_path, "w")
-    return subprocess.Popen([sys.executable, "-m", "hil", *args], stdin=subprocess.DEVNULL, stdout=f,
+    return subprocess.Popen([sys.executable, "-m", "psfb_hil", *args], stdin=subprocess.DEVNULL, stdout=f,
                             stderr=subprocess.STDOUT), f
 
 
@@ -370,7 +370,7 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
     rig, fr = _spawn(rig_args, d / "rig.out")
     if sc.security in ("spoof", "replay"):
         f_att = open(d / "attack.out", "w")
-        attacker = subprocess.Popen([sys.executable, "-m", "hil.attack", sc.security, "--config", prof.config,
+        attacker = subprocess.Popen([sys.executable, "-m", "psfb_hil.hil.attack", sc.security, "--config", prof.config,
                                      "--bus-json", json.dumps(bus_cfg), "--at-periods", str(int(round(sc.at_s / prof.T))),
                                      "--out", str(d)],
                                     stdin=subprocess.DEVNULL, stdout=f_att, stderr=subprocess.STDOUT)
@@ -425,7 +425,7 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
         if attacker is not None:
             f_att.close()
         if sc.action == "bus-down":                      # lo back, with its multicast route
-            from hil.bus import NETNS_SETUP
+            from psfb_hil.hil.bus import NETNS_SETUP
             subprocess.run(["sh", "-c", NETNS_SETUP], check=False)
     if sc.security:
         row = evaluate_security(sc, d, prof, ctrl.returncode, rig.returncode)
@@ -446,8 +446,8 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
 def _other_key_config(prof: Profile, d: Path) -> Path:
     """The suite's config with a key of its own (key-mismatch: the controller's)."""
     import yaml
-    from drivers.secoc import write_key
-    from hil.config import load_experiment
+    from psfb_hil.drivers.secoc import write_key
+    from psfb_hil.hil.config import load_experiment
     key = write_key(d / "other.key", force=True)
     cfg = d / "other-key.yaml"
     bus = dict(load_experiment(prof.config).bus)
@@ -507,7 +507,7 @@ _EXP_CACHE: dict = {}
 
 
 def load_experiment_cached(config: str):
-    from hil.config import load_experiment
+    from psfb_hil.hil.config import load_experiment
     if config not in _EXP_CACHE:
         _EXP_CACHE[config] = load_experiment(config)
     return _EXP_CACHE[config]

@@ -12,7 +12,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-KERNEL_MODULES = (
+KERNEL_MODULES = tuple(f"psfb_hil.{m}" for m in (
     "models.trajectory", "models.tendon", "models.maglev",
     "controllers.base", "controllers.pid", "controllers.feedforward", "controllers.psfb",
     "controllers.psfb_sampled", "controllers.psfb_observer", "controllers.fsfb", "controllers.fsfb_sampled",
@@ -22,13 +22,13 @@ KERNEL_MODULES = (
     "virtual_rig.tendon_plant", "virtual_rig.maglev_plant", "virtual_rig.rig_core", "virtual_rig.tendon_rig",
     "virtual_rig.maglev_rig",
     "hil.supervisor", "hil.control_core", "hil.rigs.maglev",
-)
+))
 
 
 def ensure_compiled(stream=sys.stderr, quiet: bool = False) -> dict:
     for name in KERNEL_MODULES:
         importlib.import_module(name)
-    from models.jit import warm_up
+    from psfb_hil.models.jit import warm_up
     return warm_up(stream=stream, quiet=quiet)
 
 
@@ -43,7 +43,7 @@ def warm_experiment(exp) -> None:
     it again and says so."""
     import time
 
-    from hil.offline import make_cores, run_offline
+    from psfb_hil.hil.offline import make_cores, run_offline
     T = exp.run.period_s
     short = exp.with_overrides(duration=5 * T)
     try:

@@ -1,7 +1,7 @@
 """Frozen-time linearisation of a continuous closed loop (plant + law states) along its own
 trajectory: which mode of the loop is unstable, where, and what its eigenvector is made of.
 
-    python -m hil.linearize --config ch4-psfb-observer-continuous [--until 0.6] [--every 0.01]
+    python -m psfb_hil.hil.linearize --config ch4-psfb-observer-continuous [--until 0.6] [--every 0.01]
                             [--gain Kf=200 --gain k_n2=0.01 ...] [--check-growth T0]
 
 The loop is hil.continuous.ClosedLoop, z = [q, q', theta, theta', x_c], z' = F(t, z). It is
@@ -31,11 +31,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from controllers.continuous import ContinuousLaw
-from hil.config import load_experiment
-from hil.continuous import ClosedLoop, ContinuousSettings
-from models.validate import ConfigError
-from virtual_rig.tendon_plant import TendonPlant
+from psfb_hil.controllers.continuous import ContinuousLaw
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.continuous import ClosedLoop, ContinuousSettings
+from psfb_hil.models.validate import ConfigError
+from psfb_hil.virtual_rig.tendon_plant import TendonPlant
 
 
 # a rightmost rate below this (a time constant over 10 s) is the adaptation's and the link
@@ -91,7 +91,7 @@ def modes_along(exp, until_s: float, every_s: float, law_name: str | None = None
     """Integrate the loop to until_s and return the frozen-time rightmost mode every every_s."""
     settings = ContinuousSettings.from_dict(exp.raw.get("continuous"), f"{exp.path}.continuous")
     if "continuous" not in exp.kind.capabilities:
-        from hil.rigs import kinds_with
+        from psfb_hil.hil.rigs import kinds_with
         raise ConfigError(f"{exp.path}: the linearisation covers the {' and '.join(kinds_with('continuous'))} "
                           f"rigs' continuous loops only")
     law = exp.make_law(law_name)
@@ -185,7 +185,7 @@ def verdict(rows: list[Mode]) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hil.linearize", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m psfb_hil.hil.linearize", description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", required=True)
     ap.add_argument("--controller", default=None)
     ap.add_argument("--until", type=float, default=0.6, help="integrate to this time, s")

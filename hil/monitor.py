@@ -33,11 +33,11 @@ from pathlib import Path
 import can
 import numpy as np
 
-from hil.busload import bus_rates, message_bit_times
-from hil.control_core import CTRL_STATES
-from hil.supervisor import FAULT_CODES
-from virtual_rig.rig_core import RIG_STATES
-from models.errors import NodeError
+from psfb_hil.hil.busload import bus_rates, message_bit_times
+from psfb_hil.hil.control_core import CTRL_STATES
+from psfb_hil.hil.supervisor import FAULT_CODES
+from psfb_hil.virtual_rig.rig_core import RIG_STATES
+from psfb_hil.models.errors import NodeError
 
 CTRL_NAMES = {v: k for k, v in CTRL_STATES.items()}
 RIG_NAMES = {v: k for k, v in RIG_STATES.items()}
@@ -67,7 +67,7 @@ class MonitorModel:
             self.generation += 1
 
     def _init(self, exp, window_s, plot_rate_hz, bitrate, keep_rows) -> None:
-        from drivers.frames import FrameClassifier
+        from psfb_hil.drivers.frames import FrameClassifier
         self.generation = getattr(self, "generation", 0)
         self.reader_error = None
         self.exp = exp
@@ -303,7 +303,7 @@ class ListenOnlyBus:
 
 class BusSource:
     def __init__(self, bus_cfg: dict, model: MonitorModel):
-        from hil.bus import BusError, open_bus
+        from psfb_hil.hil.bus import BusError, open_bus
         try:
             self.bus = ListenOnlyBus(open_bus(bus_cfg))
         except (BusError, OSError, can.CanError) as exc:

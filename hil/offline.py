@@ -3,7 +3,7 @@ directly (no bus, no clock). Every frame is encoded and decoded exactly as on th
 so a lock-step bus run of the same config produces identical results."""
 from __future__ import annotations
 
-from hil.config import Experiment
+from psfb_hil.hil.config import Experiment
 
 
 def make_cores(exp: Experiment, law_name: str | None = None):

@@ -9,9 +9,9 @@ import time
 from contextlib import ExitStack
 from pathlib import Path
 
-from hil.bus import MULTICAST_BUS, BusError, LoopbackHub, describe, private_netns_works, resolve_auto, vcan0_exists
-from hil.config import load_experiment
-from models.errors import FaultStop
+from psfb_hil.hil.bus import MULTICAST_BUS, BusError, LoopbackHub, describe, private_netns_works, resolve_auto, vcan0_exists
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.models.errors import FaultStop
 
 
 def ended_text(exc: BaseException | None) -> str:
@@ -25,7 +25,7 @@ def ended_text(exc: BaseException | None) -> str:
 
 def split_injections(specs: list[str] | None) -> tuple[list[str], list[str]]:
     """`hil run --inject` specs for the rig node and for the controller node (law-* kinds)."""
-    from hil.faults import LAW_KINDS
+    from psfb_hil.hil.faults import LAW_KINDS
     rig, ctrl = [], []
     for spec in specs or []:
         (ctrl if spec.split("@", 1)[0] in LAW_KINDS else rig).append(spec)
@@ -79,10 +79,10 @@ def node_commands(exp, out: Path, bus_cfg: dict, *, progress: bool, plots: bool,
     """The `hil control` and `hil rig` command lines of a two-process run."""
     common = ["--config", str(exp.path), "--bus-json", json.dumps(bus_cfg),
               "--controller", exp.law, "--duration", str(exp.run.duration_s), "--pacing", exp.run.pacing]
-    ctrl_cmd = [sys.executable, "-m", "hil", "control", *common, "--out", str(out)]
+    ctrl_cmd = [sys.executable, "-m", "psfb_hil", "control", *common, "--out", str(out)]
     if not plots:
         ctrl_cmd.append("--no-plot")
-    rig_cmd = [sys.executable, "-m", "hil", "rig", *common, "--out", str(out)]
+    rig_cmd = [sys.executable, "-m", "psfb_hil", "rig", *common, "--out", str(out)]
     if progress:
         rig_cmd.append("--progress")
     rig_inj, ctrl_inj = split_injections(inject)
@@ -96,7 +96,7 @@ def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=Non
                       plots: bool = True, inject: list[str] | None = None) -> dict:
     """Spawn rig and controller as two processes on one bus; supervise; return the summary.
     With `interface: auto` resolving to the loopback hub, the hub is started for the run."""
-    from hil.results import load_summary
+    from psfb_hil.hil.results import load_summary
 
     exp = load_experiment(exp_path).with_overrides(controller=controller, duration=duration, pacing=pacing)
     out.mkdir(parents=True, exist_ok=True)
@@ -123,7 +123,7 @@ def run_two_processes(exp_path: str, out: Path, *, controller=None, duration=Non
 def merge_node_outputs(exp, out: Path, bus_cfg: dict, plots: bool) -> dict:
     """summary.json of a two-process run: the controller's, with the rig's (rig.json) and the
     merged timing record (hil/timing.py) added; also after a fault stop (up to the fault)."""
-    from hil.results import load_summary
+    from psfb_hil.hil.results import load_summary
     summary = load_summary(out)
     rig_json = out / "rig.json"
     if rig_json.exists():
@@ -140,7 +140,7 @@ def merge_node_outputs(exp, out: Path, bus_cfg: dict, plots: bool) -> dict:
     if timing_file.exists() and (out / "results.npz").exists():
         import numpy as np
 
-        from hil.timing import plot_timing, timing_summary
+        from psfb_hil.hil.timing import plot_timing, timing_summary
         rig_t = dict(np.load(timing_file))
         ctrl = dict(np.load(out / "results.npz"))
         summary["timing"] = timing_summary(rig_t, ctrl, exp.run.period_s, exp.run.pacing)
@@ -154,7 +154,7 @@ def merge_node_outputs(exp, out: Path, bus_cfg: dict, plots: bool) -> dict:
 def supervisor_cmd(config: str, out: Path, law: str | None, duration: float | None,
                    pacing: str | None, bus_cfg: dict | None, plots: bool = True,
                    inject: list[str] | None = None) -> list[str]:
-    cmd = [sys.executable, "-m", "hil", "run", "--config", str(config), "--out", str(out)]
+    cmd = [sys.executable, "-m", "psfb_hil", "run", "--config", str(config), "--out", str(out)]
     if not plots:
         cmd.append("--no-plot")
     for spec in inject or []:
@@ -181,7 +181,7 @@ def start_monitor(config: str, log: Path, port: int, law: str | None = None,
     """`hil monitor --follow LOG` beside a run (it only reads the log: no bus, no namespace)."""
     if log.exists():
         log.unlink()                  # the run writes a new one; the monitor must not show the old run
-    cmd = [sys.executable, "-m", "hil", "monitor", "--config", str(config), "--follow", str(log),
+    cmd = [sys.executable, "-m", "psfb_hil", "monitor", "--config", str(config), "--follow", str(log),
            "--host", host, "--port", str(port)] + (["--controller", law] if law else [])
     p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
     print(f"[monitor] http://{host}:{port}/ follows {log}", flush=True)

@@ -20,9 +20,9 @@ from pathlib import Path
 import can
 import numpy as np
 
-from drivers.tendon_rig import TendonRigCodec
-from hil.control_core import TendonControllerCore
-from models.errors import ConfigError
+from psfb_hil.drivers.tendon_rig import TendonRigCodec
+from psfb_hil.hil.control_core import TendonControllerCore
+from psfb_hil.models.errors import ConfigError
 
 # `(t) iface ID#DATA` (classic) or `(t) iface ID##FDATA` (CAN FD: F the flags nibble, bit 0 BRS,
 # bit 1 ESI), candump -L and python-can's log writer, an optional direction at the end

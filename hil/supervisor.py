@@ -20,10 +20,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from drivers.realtime import StallMeter
-from drivers.codes import Fault
-from models.jit import kernel, register_warmup
-from models.validate import ConfigError, as_float, no_extra_keys
+from psfb_hil.drivers.realtime import StallMeter
+from psfb_hil.drivers.codes import Fault
+from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.models.validate import ConfigError, as_float, no_extra_keys
 
 STATES = ("INIT", "ARMED", "RUNNING", "FAULT", "SAFE_STOP")
 FAULT_CODES = {f.name: int(f) for f in Fault}              # CTRL_Status.Fault by name (drivers/codes.py)

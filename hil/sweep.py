@@ -35,11 +35,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.sweep_run import LOWER_IS_WORSE, NUMERIC_EXCLUDE, run_case, run_case_saved
-from hil.rigs import rig_kind
-from hil.sweep_spec import Spec, expand, metric_names
-from models.validate import ConfigError
-from models.errors import NodeError
+from psfb_hil.hil.sweep_run import LOWER_IS_WORSE, NUMERIC_EXCLUDE, run_case, run_case_saved
+from psfb_hil.hil.rigs import rig_kind
+from psfb_hil.hil.sweep_spec import Spec, expand, metric_names
+from psfb_hil.models.validate import ConfigError
+from psfb_hil.models.errors import NodeError
 
 
 class SweepError(NodeError):

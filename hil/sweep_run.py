@@ -45,8 +45,8 @@ def run_case(case: dict) -> dict:
     """The case's metrics (see the module docstring), with its hash, index and labels."""
     from pathlib import Path
 
-    from hil.config import experiment_from_dict
-    from hil.offline import run_offline
+    from psfb_hil.hil.config import experiment_from_dict
+    from psfb_hil.hil.offline import run_offline
 
     row = {"hash": case["hash"], "index": case["index"], "draw": case["draw"], "labels": case["labels"],
            "law": case["law"]}
@@ -83,10 +83,10 @@ def run_case_saved(case: dict, out) -> dict:
     (the worst case of a sweep: `hil sim --config out/config.yaml` replays it)."""
     from pathlib import Path
 
-    from hil.config import experiment_from_dict
-    from hil.offline import run_offline
-    from hil.results import write_results
-    from hil.sweep_spec import case_yaml
+    from psfb_hil.hil.config import experiment_from_dict
+    from psfb_hil.hil.offline import run_offline
+    from psfb_hil.hil.results import write_results
+    from psfb_hil.hil.sweep_spec import case_yaml
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -48,10 +48,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from hil.config import (_with_overrides, experiment_from_dict, load_experiment_dict, load_yaml,
+from psfb_hil.hil.config import (_with_overrides, experiment_from_dict, load_experiment_dict, load_yaml,
                         resolve_config_path)
-from hil.rigs import DEFAULT_KIND
-from models.validate import ConfigError
+from psfb_hil.hil.rigs import DEFAULT_KIND
+from psfb_hil.models.validate import ConfigError
 
 SPEC_KEYS = {"description", "base", "duration_s", "settle_s", "pairing", "samples", "seed", "axes",
              "criterion", "compare"}
@@ -197,7 +197,7 @@ def load_spec(path: str | Path) -> Spec:
     before anything runs, so a bad spec fails with one line (ConfigError, exit 2)."""
     p = Path(path)
     if not p.is_file():
-        from hil.config import packaged_configs_dir
+        from psfb_hil.hil.config import packaged_configs_dir
         name = str(path) if str(path).endswith(".yaml") else f"{path}.yaml"
         packaged = packaged_configs_dir() / "sweeps" / name
         if "/" in str(path) or not packaged.is_file():
@@ -274,7 +274,7 @@ COMMON = ("fault", "diverged", "periods", "sim_s", "wall_s", "setup_s", "metrics
 
 def metric_names(kind: str, base: dict) -> list[str]:
     """Every metric of a case of rig kind `kind` (hil/rigs/), `base` the sweep's base experiment."""
-    from hil.rigs import rig_kind
+    from psfb_hil.hil.rigs import rig_kind
     return rig_kind(kind).sweep_metrics(base) + list(COMMON)
 
 

@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.jit import kernel, register_warmup
-from models.validate import ConfigError, as_float, no_extra_keys
+from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.models.validate import ConfigError, as_float, no_extra_keys
 
 MU0 = 4e-7 * math.pi          # N A^-2 (Table 6.1)
 G = 9.81                      # m s^-2

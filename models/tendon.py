@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from models.jit import kernel, register_warmup
+from psfb_hil.models.jit import kernel, register_warmup
 
 ONE_LINK, PLANAR_TWO_LINK = 0, 1          # link-model codes the kernels dispatch on
 

@@ -28,8 +28,8 @@ from functools import lru_cache
 import numpy as np
 from numpy.polynomial import polynomial as P
 
-from models.jit import Pack, cube, kernel, register_warmup, vec
-from models.validate import ConfigError, as_float, require
+from psfb_hil.models.jit import Pack, cube, kernel, register_warmup, vec
+from psfb_hil.models.validate import ConfigError, as_float, require
 
 
 @lru_cache(maxsize=64)

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 
-from models.errors import ConfigError, HilError  # noqa: F401  (re-exported: every layer imports it from here)
+from psfb_hil.models.errors import ConfigError, HilError  # noqa: F401  (re-exported: every layer imports it from here)
 
 
 _MISSING = object()

@@ -23,7 +23,7 @@ def netns_required() -> bool:
 
 
 def netns_works() -> bool:
-    from hil.bus import private_netns_works
+    from psfb_hil.hil.bus import private_netns_works
     return bool(shutil.which("unshare") and shutil.which("ip") and private_netns_works())
 
 
@@ -68,5 +68,5 @@ def pytest_sessionstart(session):
     """Compile (or load) every numeric kernel once, here, before any test starts a `hil`
     process: after a source change the first process would otherwise compile for a minute
     and print its one "compiling" line into a test that reads stderr (models/jit.py)."""
-    from hil.kernels import ensure_compiled
+    from psfb_hil.hil.kernels import ensure_compiled
     ensure_compiled()

@@ -29,7 +29,7 @@ def _modules() -> dict[str, Path]:
             parts = list(f.relative_to(ROOT).with_suffix("").parts)
             if parts[-1] == "__init__":
                 parts = parts[:-1]
-            out[".".join(parts)] = f
+            out[".".join(["psfb_hil", *parts])] = f
     return out
 
 
@@ -41,9 +41,14 @@ def _imports(mod: str, path: Path, known: set[str]) -> set[str]:
         names = []
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names = [f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in known else node.module
-                     for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:                   # relative: from the module's package (`from . import x`)
+                pkg = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+                for _ in range(node.level - 1):
+                    pkg = pkg.rpartition(".")[0]
+                base = f"{pkg}.{base}" if base else pkg
+            names = [f"{base}.{a.name}" if f"{base}.{a.name}" in known else base for a in node.names]
         for n in names:
             while n and n not in known:
                 n = n.rpartition(".")[0]
@@ -91,13 +96,34 @@ def test_no_import_circle_among_the_project_modules():
     assert find_cycle(graph) is None, " -> ".join(find_cycle(graph) or [])
 
 
+def test_every_import_goes_through_the_one_namespace():
+    """The project's packages are imported as psfb_hil.<folder> only: a top-level `import hil`
+    or `from models import ...` would load a second copy of the module from a checkout (and
+    fail from the wheel, which holds psfb_hil alone)."""
+    top = set(PACKAGES) | {"dbc", "configs"}
+    offenders = []
+    for path in sorted([*ROOT.glob("*/**/*.py")]):
+        if path.relative_to(ROOT).parts[0] in ("psfb_hil", "runs", "test-artifacts", "build"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module] if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module else [])
+            offenders += [f"{path.relative_to(ROOT)}:{node.lineno}" for n in names if n.partition(".")[0] in top]
+    assert offenders == []
+
+
+def test_the_relative_imports_are_in_the_graph():
+    graph = import_graph()
+    assert "psfb_hil.controllers.fsfb" in graph["psfb_hil.controllers"]     # `from . import ... fsfb ...`
+
+
 def test_the_cycle_finder_finds_a_circle():
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None
 
 
 def _kind_names() -> set[str]:
-    from hil.rigs import RIG_KINDS
+    from psfb_hil.hil.rigs import RIG_KINDS
     return set(RIG_KINDS)
 
 
@@ -107,7 +133,7 @@ def test_no_rig_kind_name_is_tested_outside_hil_rigs():
     kinds = _kind_names()
     offenders = []
     for mod, path in _modules().items():
-        if mod.startswith("hil.rigs") or mod.startswith("controllers"):
+        if mod.startswith(("psfb_hil.hil.rigs", "psfb_hil.controllers")):
             continue
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Compare):
@@ -121,16 +147,16 @@ def test_no_rig_kind_name_is_tested_outside_hil_rigs():
 
 def test_cli_is_only_the_entry_point_and_each_command_is_a_module():
     assert len((ROOT / "hil" / "cli.py").read_text().splitlines()) < 100
-    from hil.commands import VERBS
+    from psfb_hil.hil.commands import VERBS
     for verb in VERBS:
-        mod = importlib.import_module(f"hil.commands.{verb}")
+        mod = importlib.import_module(f"psfb_hil.hil.commands.{verb}")
         assert callable(mod.add_parser) and callable(mod.run), verb
 
 
 def test_one_law_registry_serves_every_kind():
-    import controllers  # noqa: F401
-    from controllers.base import REGISTRY
-    from hil.rigs import rig_kind
+    import psfb_hil.controllers  # noqa: F401
+    from psfb_hil.controllers.base import REGISTRY
+    from psfb_hil.hil.rigs import rig_kind
     kinds = _kind_names()
     assert {cls.rig_kind for cls in REGISTRY.values()} == kinds
     for name in kinds:
@@ -141,7 +167,7 @@ def test_one_law_registry_serves_every_kind():
 
 @pytest.mark.parametrize("name", sorted(["tendon", "maglev"]))
 def test_each_kind_implements_the_whole_interface(name):
-    from hil.rigs import CAPABILITIES, RigKind, rig_kind
+    from psfb_hil.hil.rigs import CAPABILITIES, RigKind, rig_kind
     kind = rig_kind(name)
     assert isinstance(kind, RigKind) and not type(kind).__abstractmethods__
     assert kind.capabilities <= set(CAPABILITIES) and kind.default_metric in kind.sweep_metrics({})
@@ -150,9 +176,9 @@ def test_each_kind_implements_the_whole_interface(name):
 def test_wire_enums_equal_every_dbc_and_a_differing_table_is_refused(tmp_path):
     import cantools
 
-    from drivers.codes import CtrlState, Fault, check_dbc
-    from drivers.frames import dbc_path, load_database
-    from models.errors import ConfigError
+    from psfb_hil.drivers.codes import CtrlState, Fault, check_dbc
+    from psfb_hil.drivers.frames import dbc_path, load_database
+    from psfb_hil.models.errors import ConfigError
     for name in ("tendon_rig", "tendon_rig_fd", "maglev", "maglev_fd"):
         db = load_database(name)                      # checked at load
         assert {int(k): str(v) for k, v in db.get_message_by_name("CTRL_Status")
@@ -170,8 +196,8 @@ def test_wire_enums_equal_every_dbc_and_a_differing_table_is_refused(tmp_path):
 def test_config_is_frozen_and_overrides_are_validated_again():
     import dataclasses
 
-    from hil.config import load_experiment
-    from models.errors import ConfigError
+    from psfb_hil.hil.config import load_experiment
+    from psfb_hil.models.errors import ConfigError
     exp = load_experiment("tendon-2link-4motor")
     with pytest.raises(dataclasses.FrozenInstanceError):
         exp.run.period_s = 0.002                      # type: ignore[misc]

@@ -11,11 +11,11 @@ import can
 import numpy as np
 import pytest
 
-import hil.bus as bus
-import hil.orchestrate as orchestrate
-from hil.bus import DEFAULT_HUB_PORT, HUB_HOST, MULTICAST_BUS, LoopbackHub, open_bus, resolve_auto
-from hil.config import load_experiment
-from hil.offline import run_offline
+import psfb_hil.hil.bus as bus
+import psfb_hil.hil.orchestrate as orchestrate
+from psfb_hil.hil.bus import DEFAULT_HUB_PORT, HUB_HOST, MULTICAST_BUS, LoopbackHub, open_bus, resolve_auto
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.offline import run_offline
 
 from conftest import CONFIG, REQUIRE_NETNS, ROOT
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import yaml
 
-from hil.bus import MULTICAST_BUS
-from hil.calibrate import calibrate, extract_samples
-from hil.config import load_experiment
-from hil.replay import read_log
-from models.signals import TendonMeasurement
+from psfb_hil.hil.bus import MULTICAST_BUS
+from psfb_hil.hil.calibrate import calibrate, extract_samples
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.replay import read_log
+from psfb_hil.models.signals import TendonMeasurement
 
 from conftest import ROOT
 from test_integration import _hil, needs_netns
@@ -26,7 +26,7 @@ ALTERED = ROOT / "tests" / "data" / "calibrate-altered.yaml"
 
 
 def _calibrate_cli(log, out, *extra):
-    return subprocess.run([sys.executable, "-m", "hil", "calibrate", str(log), "--config", str(ALTERED),
+    return subprocess.run([sys.executable, "-m", "psfb_hil", "calibrate", str(log), "--config", str(ALTERED),
                            "--out", str(out), *extra], cwd=ROOT, capture_output=True, text=True, timeout=300)
 
 
@@ -45,7 +45,7 @@ def _assert_recovered(fits, exp):
 def run(tmp_path_factory):
     """The calibration run, offline lock-step, every frame logged (`hil sim --log`)."""
     out = tmp_path_factory.mktemp("cal") / "sim"
-    r = subprocess.run([sys.executable, "-m", "hil", "sim", "--config", str(ALTERED), "--out", str(out),
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "sim", "--config", str(ALTERED), "--out", str(out),
                         "--log", str(out / "frames.log"), "--quiet", "--no-plot"],
                        cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
@@ -229,7 +229,7 @@ def test_damaged_log_is_calibrated_and_every_damage_counted(run, tmp_path):
 
 
 def test_replay_of_the_calibration_log_reproduces_its_commands(run):
-    r = subprocess.run([sys.executable, "-m", "hil", "replay", str(run / "frames.log"), "--config",
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "replay", str(run / "frames.log"), "--config",
                         str(ALTERED), "--strict"], cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr + r.stdout
     assert "identical in every period" in r.stdout and "17500 periods" in r.stdout

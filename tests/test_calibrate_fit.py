@@ -5,9 +5,9 @@ import dataclasses
 
 import numpy as np
 
-from hil.calibrate import curve, fit_tendon
-from hil.config import load_experiment
-from virtual_rig.tendon_plant import TendonPlant
+from psfb_hil.hil.calibrate import curve, fit_tendon
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.virtual_rig.tendon_plant import TendonPlant
 
 from conftest import CONFIG
 

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import yaml
 
-from drivers.frames import FrameSet
-from hil.bus import MULTICAST_BUS, for_experiment
-from hil.busload import (FD_LENGTHS, classic_frame_bits_exact, experiment_busload, fd_frame_bits_exact,
+from psfb_hil.drivers.frames import FrameSet
+from psfb_hil.hil.bus import MULTICAST_BUS, for_experiment
+from psfb_hil.hil.busload import (FD_LENGTHS, classic_frame_bits_exact, experiment_busload, fd_frame_bits_exact,
                          fd_frame_bits_worst, frame_bits_worst)
-from hil.config import load_experiment
-from hil.offline import run_offline
-from hil.replay import read_log
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.offline import run_offline
+from psfb_hil.hil.replay import read_log
 
 from conftest import ROOT
 from test_calibrate import ALTERED, _assert_recovered
@@ -159,7 +159,7 @@ def test_fd_bus_section_errors_are_one_line(tmp_path):
                        ({"interface": "auto", "fd": True, "bitrate": -1}, "bus.bitrate")):
         cfg = tmp_path / "bad.yaml"
         cfg.write_text(yaml.safe_dump({"base": str(ROOT / "configs" / "tendon-2link-4motor.yaml"), "bus": bus}))
-        r = subprocess.run([sys.executable, "-m", "hil", "busload", str(cfg)], cwd=ROOT, capture_output=True, text=True)
+        r = subprocess.run([sys.executable, "-m", "psfb_hil", "busload", str(cfg)], cwd=ROOT, capture_output=True, text=True)
         assert r.returncode == 2 and "Traceback" not in r.stderr
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and words in lines[0], r.stderr
@@ -226,13 +226,13 @@ def test_fd_calibration_log_recovers_the_stiffness(tmp_path):
     cfg.write_text(yaml.safe_dump({"base": str(ALTERED), "name": "calibrate-altered-fd",
                                    "bus": {"interface": "auto", "fd": True}}))
     out = tmp_path / "sim"
-    r = subprocess.run([sys.executable, "-m", "hil", "sim", "--config", str(cfg), "--out", str(out),
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "sim", "--config", str(cfg), "--out", str(out),
                         "--log", str(out / "frames.mf4"), "--quiet", "--no-plot"],
                        cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
     frames = read_log(out / "frames.mf4").frames
     assert len(frames) == 35001 and all(f.is_fd for f in frames)
-    r = subprocess.run([sys.executable, "-m", "hil", "calibrate", str(out / "frames.mf4"), "--config", str(cfg),
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "calibrate", str(out / "frames.mf4"), "--config", str(cfg),
                         "--out", str(tmp_path / "st.yaml"), "--no-plot"], cwd=ROOT, capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stderr

@@ -29,7 +29,7 @@ def test_demo_runs_and_writes_what_the_readme_says(tmp_path):
     rig + controller processes over the `auto` transport; it prints RMS/max error per link and
     where the plots, results.npz, summary.json and frames.log went (runs/demo/<law>/...)."""
     out = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "hil", "demo", "--out", str(out), "--duration", str(DEMO_S)],
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "demo", "--out", str(out), "--duration", str(DEMO_S)],
                        cwd=ROOT, capture_output=True, text=True, timeout=1800, stdin=subprocess.DEVNULL)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     periods = round(DEMO_S / 0.001)
@@ -66,7 +66,7 @@ def test_demo_runs_and_writes_what_the_readme_says(tmp_path):
     ("psfb,psfb", "a comma list of different laws"),
 ])
 def test_demo_laws_errors_are_one_line_before_anything_runs(tmp_path, laws, message):
-    p = subprocess.run([sys.executable, "-m", "hil", "demo", "--laws", laws, "--maglev", "none", "--out",
+    p = subprocess.run([sys.executable, "-m", "psfb_hil", "demo", "--laws", laws, "--maglev", "none", "--out",
                         str(tmp_path / "d")], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert p.returncode == 2, p.stderr
     lines = [ln for ln in p.stderr.strip().splitlines() if ln.startswith("hil:")]

@@ -4,9 +4,9 @@ import cantools
 import numpy as np
 import pytest
 
-from drivers.channels import Amplifier, Encoder, EncoderUnwrapper, LoadCell, wrap_signed
-from drivers.frames import FrameSet, dbc_path
-from drivers.tendon_rig import SensorAssembler, TendonRigCodec
+from psfb_hil.drivers.channels import Amplifier, Encoder, EncoderUnwrapper, LoadCell, wrap_signed
+from psfb_hil.drivers.frames import FrameSet, dbc_path
+from psfb_hil.drivers.tendon_rig import SensorAssembler, TendonRigCodec
 
 
 def test_encoder_round_trip_and_quantisation():
@@ -119,7 +119,7 @@ def test_table_crc_equals_cantools_profile2_on_random_payloads():
     import random
 
     from cantools.autosar.end_to_end import compute_profile2_crc
-    from drivers.frames import PROFILE2_CRC, FrameSet
+    from psfb_hil.drivers.frames import PROFILE2_CRC, FrameSet
 
     assert PROFILE2_CRC.fast
     rnd = random.Random(7)
@@ -133,7 +133,7 @@ def test_table_crc_equals_cantools_profile2_on_random_payloads():
 
 
 def _codec_cases():
-    from drivers.frames import FrameSet
+    from psfb_hil.drivers.frames import FrameSet
     for dbc in ("tendon_rig", "maglev"):
         fs = FrameSet(dbc)
         for codec in fs.by_index:
@@ -149,7 +149,7 @@ def test_compiled_codec_equals_cantools_bit_for_bit(dbc, name):
     from hypothesis import given, settings, strategies as st
 
     from cantools.autosar.end_to_end import compute_profile2_crc
-    from drivers.frames import FrameClassifier, FrameSet
+    from psfb_hil.drivers.frames import FrameClassifier, FrameSet
 
     fs = FrameSet(dbc)
     codec = fs[name]

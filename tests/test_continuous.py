@@ -8,8 +8,8 @@ import sys
 
 import numpy as np
 
-from hil.config import load_experiment
-from hil.continuous import ContinuousSettings, run_continuous, write_table
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.continuous import ContinuousSettings, run_continuous, write_table
 from conftest import ROOT
 
 
@@ -53,7 +53,7 @@ def test_base_and_gain_overrides():
 
 def test_cli_errors_are_one_line(tmp_path):
     def hil(*args):
-        return subprocess.run([sys.executable, "-m", "hil", *args], cwd=ROOT, capture_output=True,
+        return subprocess.run([sys.executable, "-m", "psfb_hil", *args], cwd=ROOT, capture_output=True,
                               text=True, timeout=120)
     r = hil("sim", "--config", "tendon-2link-4motor", "--continuous", "--out", str(tmp_path / "a"))
     assert r.returncode == 2

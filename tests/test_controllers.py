@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from controllers.base import REGISTRY
-from hil.config import load_experiment
-from models.signals import TendonMeasurement
-from models.tendon import PlanarTwoLink
-from models.trajectory import SineRamp, Trajectory
+from psfb_hil.controllers.base import REGISTRY
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.models.signals import TendonMeasurement
+from psfb_hil.models.tendon import PlanarTwoLink
+from psfb_hil.models.trajectory import SineRamp, Trajectory
 
 from conftest import CONFIG, ROOT
 
@@ -113,7 +113,7 @@ def test_adaptation_by_parts_matches_direct_integral():
 
 
 def test_replay_plays_torque_table_with_zero_order_hold(tmp_path):
-    from controllers.base import make_controller
+    from psfb_hil.controllers.base import make_controller
     exp = load_experiment(CONFIG)
     table = tmp_path / "tau.csv"
     table.write_text("t,tau_1,tau_2,tau_3,tau_4\n0.0,0.1,0.2,0.3,0.4\n0.5,-0.1,0,0,0.05\n")
@@ -127,7 +127,7 @@ def test_replay_plays_torque_table_with_zero_order_hold(tmp_path):
     np.testing.assert_allclose(law.step(0.7, m0).tau, 0.0)
     bad = tmp_path / "bad.csv"
     bad.write_text("0.0,0.1,0.2\n")
-    from models.validate import ConfigError
+    from psfb_hil.models.validate import ConfigError
     with pytest.raises(ConfigError, match="expected t and 4 torques"):
         make_controller("replay", exp.model, {"table": str(bad)}, exp.trajectory, 0.001)
 
@@ -136,7 +136,7 @@ def test_derived_config_running_another_law_does_not_inherit_gain_overrides(tmp_
     """configs/tendon-2link-4motor-500hz.yaml overrides psfb's gains; a file based on it that
     runs pid gets pid's gains (the psfb keys would be unknown to pid), one that keeps psfb
     keeps the overrides."""
-    from hil.config import load_experiment
+    from psfb_hil.hil.config import load_experiment
     base = ROOT / "configs" / "tendon-2link-4motor-500hz.yaml"
     p = tmp_path / "pid500.yaml"
     p.write_text(f"base: {base}\ncontroller: pid\n")

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
 
-from drivers import codec_kernels as ck
-from drivers.frames import PROFILE2_CRC, FrameClassifier, FrameSet, MessageCodec, dbc_path
+from psfb_hil.drivers import codec_kernels as ck
+from psfb_hil.drivers.frames import PROFILE2_CRC, FrameClassifier, FrameSet, MessageCodec, dbc_path
 
 DBCS = ("tendon_rig", "maglev")
 
@@ -150,8 +150,8 @@ def test_both_nodes_cores_send_list_crcs_and_accept_each_others_frames(config):
     nodes' own kernels, hil/offline.py cores) carry cantools' profile-2 CRC with the list entry
     of their counter, through all 16 counter values, and each side classifies every frame of the
     other ok."""
-    from hil.config import load_experiment
-    from hil.offline import make_cores
+    from psfb_hil.hil.config import load_experiment
+    from psfb_hil.hil.offline import make_cores
     exp = load_experiment(config)
     rig, ctrl = make_cores(exp, None)
     fs = ctrl.codec.frames

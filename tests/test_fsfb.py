@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-import controllers.fsfb  # noqa: F401  (registers `fsfb-thesis`)
-from controllers.base import REGISTRY
-from controllers.continuous import complex_step
-from hil.config import load_experiment
-from hil.continuous import ClosedLoop, measure
-from models.signals import TendonMeasurement
-from models.tendon import tendon_elongation
-from models.validate import ConfigError
-from virtual_rig.tendon_plant import TendonPlant
+from psfb_hil import controllers  # the package registers every law, `fsfb-thesis` included
+from psfb_hil.controllers.base import REGISTRY
+from psfb_hil.controllers.continuous import complex_step
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.continuous import ClosedLoop, measure
+from psfb_hil.models.signals import TendonMeasurement
+from psfb_hil.models.tendon import tendon_elongation
+from psfb_hil.models.validate import ConfigError
+from psfb_hil.virtual_rig.tendon_plant import TendonPlant
 from conftest import changed_gains
 
 CONFIG = "ch4-fsfb-continuous"
@@ -298,7 +298,7 @@ def test_sampled_step_estimates_velocities():
     ({"gamma": 1}, r"unknown key"),
 ])
 def test_bad_gains_give_one_line_config_error(change, match):
-    from controllers.base import make_controller
+    from psfb_hil.controllers.base import make_controller
     exp = load_experiment(CONFIG)
     g = changed_gains(exp, "fsfb-thesis", change)
     with pytest.raises(ConfigError, match=match) as info:

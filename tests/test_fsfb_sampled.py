@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 
 from conftest import changed_gains
-from controllers.base import make_controller
-from hil.analyze import analyze
-from hil.config import load_experiment
-from hil.offline import run_offline
-from models.validate import ConfigError
+from psfb_hil.controllers.base import make_controller
+from psfb_hil.hil.analyze import analyze
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.offline import run_offline
+from psfb_hil.models.validate import ConfigError
 
 CH5 = "tendon-2link-4motor"
 

@@ -8,9 +8,9 @@ import cantools
 import numpy as np
 import pytest
 
-from hil.bus import in_private_netns, MULTICAST_BUS
-from hil.config import load_experiment
-from hil.offline import run_offline
+from psfb_hil.hil.bus import in_private_netns, MULTICAST_BUS
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.offline import run_offline
 
 from conftest import CONFIG, ROOT, needs_netns  # noqa: F401  (needs_netns: also imported from here)
 
@@ -18,7 +18,7 @@ pytestmark = pytest.mark.netns
 
 
 def _hil(*args, netns=False, timeout=240):
-    cmd = [sys.executable, "-m", "hil", *args]
+    cmd = [sys.executable, "-m", "psfb_hil", *args]
     if netns:
         cmd = in_private_netns(cmd)
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
@@ -97,7 +97,7 @@ def test_realtime_two_processes_track(tmp_path):
 
 
 def test_rig_watchdog_zero_current_when_commands_stop():
-    from hil.offline import make_cores
+    from psfb_hil.hil.offline import make_cores
     exp = load_experiment(CONFIG).with_overrides(controller="pid", duration=1.0)
     rig, ctrl = make_cores(exp)
     rig.handle(ctrl.enable_frame(True))
@@ -128,7 +128,7 @@ def test_cli_errors_are_one_line(tmp_path):
 
 
 def test_busload_of_4_motor_rig_within_60_percent():
-    from hil.busload import tendon_busload
+    from psfb_hil.hil.busload import tendon_busload
     _, frac = tendon_busload(2, 4, 0.001)
     assert frac <= 0.60
     r = _hil("busload", str(CONFIG))

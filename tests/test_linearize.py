@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from hil.config import load_experiment
-from hil.continuous import run_continuous
-from hil.linearize import UNSTABLE_RATE, modes_along, perturbation_growth, with_gains
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.continuous import run_continuous
+from psfb_hil.hil.linearize import UNSTABLE_RATE, modes_along, perturbation_growth, with_gains
 
 ON_TRAJECTORY = "ch4-psfb-observer-on-trajectory-continuous"
 
@@ -82,7 +82,7 @@ def test_stable_gains_converge_from_the_step_start_where_table44_cycles():
     (["--config", ON_TRAJECTORY, "--until", "0.05", "--check-growth", "1"], "outside the run"),
 ])
 def test_user_errors_are_one_line_and_exit_2(args, message):
-    p = subprocess.run([sys.executable, "-m", "hil.linearize", *args], capture_output=True, text=True)
+    p = subprocess.run([sys.executable, "-m", "psfb_hil.hil.linearize", *args], capture_output=True, text=True)
     assert p.returncode == 2, p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("hil: error:") and message in lines[0], p.stderr

@@ -11,14 +11,14 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from conftest import ROOT, needs_netns
-from controllers.maglev import MaglevMeasurement
-from drivers.maglev import GAP_ABOVE, GAP_BELOW, CurrentSensor, GapSensor, VoltageAmplifier
-from hil.bus import MULTICAST_BUS, in_private_netns
-from hil.config import load_experiment
-from hil.offline import run_offline
-from models.maglev import (backemf_factor, flux_constant, flux_linkage, force, inductance,
+from psfb_hil.controllers.maglev import MaglevMeasurement
+from psfb_hil.drivers.maglev import GAP_ABOVE, GAP_BELOW, CurrentSensor, GapSensor, VoltageAmplifier
+from psfb_hil.hil.bus import MULTICAST_BUS, in_private_netns
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.offline import run_offline
+from psfb_hil.models.maglev import (backemf_factor, flux_constant, flux_linkage, force, inductance,
                            zero_power_gap)
-from virtual_rig.maglev_plant import MaglevPlant
+from psfb_hil.virtual_rig.maglev_plant import MaglevPlant
 
 C = flux_constant(200, 9e-4)
 
@@ -263,7 +263,7 @@ BAD = [
 def test_bad_maglev_configs_give_one_line_and_exit_2(tmp_path, key, value, text):
     cfg = tmp_path / "bad.yaml"
     cfg.write_text(json.dumps({"base": str(ROOT / "configs" / "maglev-zd1.yaml"), key: value}))
-    r = subprocess.run([sys.executable, "-m", "hil", "sim", "--config", str(cfg), "--out", str(tmp_path / "o"),
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "sim", "--config", str(cfg), "--out", str(tmp_path / "o"),
                         "--duration", "0.05", "--no-plot"], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
@@ -271,7 +271,7 @@ def test_bad_maglev_configs_give_one_line_and_exit_2(tmp_path, key, value, text)
 
 
 def test_tendon_only_commands_refuse_maglev_in_one_line(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "hil", "analyze", "maglev-zd1"], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "analyze", "maglev-zd1"], capture_output=True, text=True,
                        cwd=ROOT, timeout=120)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "tendon rigs only" in r.stderr
 
@@ -281,7 +281,7 @@ def test_lockstep_bus_run_equals_offline(tmp_path):
     """rig and controller as two processes over udp_multicast (private netns), lock-step:
     the same periods, bit for bit, as the offline loop; every frame logged and decodable."""
     out = tmp_path / "bus"
-    cmd = in_private_netns([sys.executable, "-m", "hil", "run", "--config", "maglev-zd2", "--duration", "3",
+    cmd = in_private_netns([sys.executable, "-m", "psfb_hil", "run", "--config", "maglev-zd2", "--duration", "3",
                             "--out", str(out), "--bus-json", json.dumps(MULTICAST_BUS)])
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from asammdf import MDF
 
-from hil.replay import read_log
+from psfb_hil.hil.replay import read_log
 
 from conftest import ROOT
 
 
 def _hil(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "hil", *args], cwd=ROOT, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "psfb_hil", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout)
 
 

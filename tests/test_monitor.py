@@ -18,8 +18,8 @@ import can
 import numpy as np
 import pytest
 
-from hil.config import load_experiment
-from hil.monitor import FollowSource, MonitorModel
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.monitor import FollowSource, MonitorModel
 from tests.conftest import ROOT, free_port, needs_netns
 
 ARTIFACTS = Path(os.environ.get("PSFB_ARTIFACTS", ROOT / "test-artifacts"))
@@ -28,7 +28,7 @@ CHROMIUM, DRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 
 def _sim_log(d: Path, config: str, duration: float, *law) -> Path:
     """An offline run with its frame log and results (the reference values)."""
-    r = subprocess.run([sys.executable, "-m", "hil", "sim", "--config", config, *law, "--duration", str(duration),
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "sim", "--config", config, *law, "--duration", str(duration),
                         "--out", str(d), "--log", str(d / "frames.log"), "--no-plot", "--quiet"],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
@@ -92,7 +92,7 @@ def test_maglev_rows_equal_the_controllers_own_decoding(config, tmp_path):
     assert np.allclose(rows["v"], res["v"], rtol=0, atol=1e-9)
     s = model.status()
     assert s["kind"] == "maglev" and s["lost_frames"] == 0 and s["classes"]["ok"] == s["frames"]
-    from hil.monitor_page import status_html
+    from psfb_hil.hil.monitor_page import status_html
     assert "at magnet" in status_html(s)
 
 
@@ -110,7 +110,7 @@ def test_model_counts_bad_frames_and_shows_the_controllers_fault(offline_log):
     s = model.status()
     assert s["classes"]["crc"] == 1 and s["classes"]["repeated"] >= 1
     assert s["fault"] == "law_nonfinite" and s["ctrl"]["state"] == "FAULT" and s["deadline_flags"] == 1
-    from hil.monitor_page import status_html
+    from psfb_hil.hil.monitor_page import status_html
     h = status_html(s)
     assert "FAULT: law_nonfinite" in h and "#c62828" in h
 
@@ -150,7 +150,7 @@ def test_follow_waits_for_the_log_and_reads_it_as_it_grows(offline_log, tmp_path
 
 
 def test_bad_monitor_arguments_are_one_line(tmp_path, capsys):
-    from hil.cli import main
+    from psfb_hil.hil.cli import main
     assert main(["monitor", "--config", "nope", "--follow", str(tmp_path / "x.log")]) == 2
     assert capsys.readouterr().err.startswith("hil: error: ")
     assert main(["monitor", "--config", "tendon-2link-4motor", "--follow", str(tmp_path / "x.blf")]) == 3
@@ -161,9 +161,9 @@ def test_bad_monitor_arguments_are_one_line(tmp_path, capsys):
 LISTEN_SCRIPT = r'''
 import json, subprocess, sys, time, urllib.request
 import can
-from hil.bus import MULTICAST_BUS, open_bus
+from psfb_hil.hil.bus import MULTICAST_BUS, open_bus
 port, log = int(sys.argv[1]), sys.argv[2]
-mon = subprocess.Popen([sys.executable, "-m", "hil", "monitor", "--config", "tendon-2link-4motor",
+mon = subprocess.Popen([sys.executable, "-m", "psfb_hil", "monitor", "--config", "tendon-2link-4motor",
                         "--bus", "udp_multicast", "--port", str(port)], stdout=subprocess.PIPE, text=True)
 assert "hil monitor: http" in mon.stdout.readline()
 import threading
@@ -209,7 +209,7 @@ def test_monitor_on_a_real_bus_decodes_and_never_sends(offline_log, tmp_path):
     """udp_multicast in a private namespace: a sender replays 3000 frames of a run; an
     independent listener hears exactly those (no frame from the monitor, from its start,
     during the replay or for 2 s after), and the monitor decoded all of them."""
-    from hil.bus import in_private_netns
+    from psfb_hil.hil.bus import in_private_netns
     script = tmp_path / "listen.py"
     script.write_text(LISTEN_SCRIPT)
     r = subprocess.run(in_private_netns([sys.executable, str(script), str(free_port()), str(offline_log / "frames.log")]),
@@ -262,7 +262,7 @@ def test_page_in_chromium_follows_a_run_and_shows_its_fault(tmp_path):
     port = free_port()
     out = tmp_path / "run"
     url = f"http://127.0.0.1:{port}/"
-    mon = subprocess.Popen([sys.executable, "-m", "hil", "monitor", "--config", "tendon-2link-4motor", "--controller",
+    mon = subprocess.Popen([sys.executable, "-m", "psfb_hil", "monitor", "--config", "tendon-2link-4motor", "--controller",
                             "psfb", "--follow", str(out / "frames.log"), "--port", str(port)], cwd=ROOT,
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     run = driver = None
@@ -274,7 +274,7 @@ def test_page_in_chromium_follows_a_run_and_shows_its_fault(tmp_path):
         while "waiting for frames" not in (driver.execute_script(STATUS_JS) or ""):
             assert time.monotonic() < deadline
             time.sleep(0.1)
-        run = subprocess.Popen([sys.executable, "-m", "hil", "run", "--config", "tendon-2link-4motor", "--controller",
+        run = subprocess.Popen([sys.executable, "-m", "psfb_hil", "run", "--config", "tendon-2link-4motor", "--controller",
                                 "psfb", "--duration", "20", "--out", str(out), "--inject", "law-nan@18", "--no-plot"],
                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         page = driver.page_source
@@ -342,7 +342,7 @@ def test_page_in_chromium_follows_a_run_and_shows_its_fault(tmp_path):
 def test_run_with_monitor_serves_the_runs_frames(tmp_path):
     """`hil run --monitor`: the URL is printed, the page's state follows the run's log."""
     port = free_port()
-    run = subprocess.Popen([sys.executable, "-m", "hil", "run", "--config", "tendon-2link-4motor", "--duration", "2",
+    run = subprocess.Popen([sys.executable, "-m", "psfb_hil", "run", "--config", "tendon-2link-4motor", "--duration", "2",
                             "--out", str(tmp_path / "r"), "--monitor", "--monitor-port", str(port),
                             "--monitor-linger", "30", "--no-plot"], cwd=ROOT, stdout=subprocess.PIPE,
                            stderr=subprocess.STDOUT, text=True)

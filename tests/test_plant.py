@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-import virtual_rig.tendon_plant as tp
-from hil.config import load_experiment
-from models.jit import JIT_ENABLED, py
-from models.tendon import tendon_elongation, tendon_force
-from virtual_rig.tendon_plant import TendonPlant
+import psfb_hil.virtual_rig.tendon_plant as tp
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.models.jit import JIT_ENABLED, py
+from psfb_hil.models.tendon import tendon_elongation, tendon_force
+from psfb_hil.virtual_rig.tendon_plant import TendonPlant
 
 from conftest import CONFIG, ROOT
 

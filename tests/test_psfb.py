@@ -14,13 +14,13 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from controllers.base import make_controller
-from controllers.psfb import PSFB
-from hil.config import load_experiment
-from hil.continuous import ClosedLoop, measure
-from models.validate import ConfigError
+from psfb_hil.controllers.base import make_controller
+from psfb_hil.controllers.psfb import PSFB
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.continuous import ClosedLoop, measure
+from psfb_hil.models.validate import ConfigError
 from conftest import changed_gains
-from virtual_rig.tendon_plant import TendonPlant
+from psfb_hil.virtual_rig.tendon_plant import TendonPlant
 
 H = 1e-30
 

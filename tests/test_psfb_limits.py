@@ -5,11 +5,11 @@ longer clamps."""
 import numpy as np
 import pytest
 
-from controllers.base import make_controller
-from hil.config import load_experiment
-from hil.offline import run_offline
-from models.signals import TendonMeasurement
-from models.validate import ConfigError
+from psfb_hil.controllers.base import make_controller
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.offline import run_offline
+from psfb_hil.models.signals import TendonMeasurement
+from psfb_hil.models.validate import ConfigError
 
 BASE = "tendon-2link-6tendon"
 LIMITS = "tendon-2link-6tendon-limits"

@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-import controllers.psfb_observer  # noqa: F401  (registers `psfb-observer-thesis`)
-from controllers.base import REGISTRY, make_controller
-from controllers.continuous import complex_step
-from controllers.psfb_observer import PSFBObserver
-from hil.config import load_experiment
-from hil.continuous import ClosedLoop, measure, run_continuous
-from models.signals import TendonMeasurement
-from models.validate import ConfigError
-from virtual_rig.tendon_plant import TendonPlant
+import psfb_hil.controllers.psfb_observer  # noqa: F401  (registers `psfb-observer-thesis`)
+from psfb_hil.controllers.base import REGISTRY, make_controller
+from psfb_hil.controllers.continuous import complex_step
+from psfb_hil.controllers.psfb_observer import PSFBObserver
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.continuous import ClosedLoop, measure, run_continuous
+from psfb_hil.models.signals import TendonMeasurement
+from psfb_hil.models.validate import ConfigError
+from psfb_hil.virtual_rig.tendon_plant import TendonPlant
 from conftest import changed_gains
 
 CONFIG = "ch4-psfb-observer-continuous"

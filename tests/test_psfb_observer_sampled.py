@@ -10,9 +10,9 @@ import sys
 import numpy as np
 import pytest
 
-from hil.bus import MULTICAST_BUS, in_private_netns
-from hil.config import load_experiment
-from hil.offline import run_offline
+from psfb_hil.hil.bus import MULTICAST_BUS, in_private_netns
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.offline import run_offline
 
 from conftest import ROOT, needs_netns
 
@@ -54,7 +54,7 @@ def test_psfb_observer_tracks_like_psfb_without_motor_encoders():
 @pytest.mark.netns
 def test_lockstep_over_the_bus_without_motor_encoders_equals_offline(tmp_path):
     out = tmp_path / "run"
-    cmd = in_private_netns([sys.executable, "-m", "hil", "run", "--config", NO_ENC, "--duration", "0.5",
+    cmd = in_private_netns([sys.executable, "-m", "psfb_hil", "run", "--config", NO_ENC, "--duration", "0.5",
                             "--out", str(out), "--bus-json", json.dumps(MULTICAST_BUS)])
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr
@@ -70,7 +70,7 @@ def test_sampled_loop_without_motor_encoders_is_inside_the_unit_circle():
     """`hil analyze tendon-2link-4motor --controller psfb-observer --strict` (exit 0 measured):
     with the adaptation frozen every mode is inside the circle or a marginal integrator, the
     fastest moving one below 0.999 (least damped 146 rad/s, zeta 0.24, in theta' and eps_0)."""
-    from hil.analyze import analyze, freeze_adaptation
+    from psfb_hil.hil.analyze import analyze, freeze_adaptation
     exp = freeze_adaptation(load_experiment("tendon-2link-4motor"), "psfb-observer")
     res = analyze(exp, 0.5, "psfb-observer")
     assert res["stable"]

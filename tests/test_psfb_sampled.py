@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, changed_gains
-from controllers.base import make_controller
-from hil.analyze import SampledLoop, analyze, freeze_adaptation
-from hil.config import load_experiment
-from hil.continuous import measure
-from hil.offline import run_offline
-from models.validate import ConfigError
+from psfb_hil.controllers.base import make_controller
+from psfb_hil.hil.analyze import SampledLoop, analyze, freeze_adaptation
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.continuous import measure
+from psfb_hil.hil.offline import run_offline
+from psfb_hil.models.validate import ConfigError
 
 
 def _exp(name="tendon-2link-4motor"):
@@ -122,7 +122,7 @@ def test_gain_errors_are_one_line():
 
 def test_analyze_cli(tmp_path):
     def hil(*args):
-        return subprocess.run([sys.executable, "-m", "hil", *args], cwd=ROOT, capture_output=True,
+        return subprocess.run([sys.executable, "-m", "psfb_hil", *args], cwd=ROOT, capture_output=True,
                               text=True, timeout=300)
     r = hil("analyze", "tendon-1link-2tendon", "--controller", "psfb", "--at", "0.2", "--top", "3")
     assert r.returncode == 0, r.stderr
@@ -137,7 +137,7 @@ def test_analyze_cli(tmp_path):
 
 
 def test_shipped_link_gains_are_the_documented_modal_design():
-    from controllers.psfb_sampled import modal_link_gains
+    from psfb_hil.controllers.psfb_sampled import modal_link_gains
     exp = _exp()
     rig = exp.rig_params()
     mass = rig.link_model.mass_matrix(rig.phi, rig.q0)           # the nominal M(q0) of the YAML comment

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import yaml
 
-from drivers.realtime import sleep_until, wait_until
-from hil.bus import MULTICAST_BUS
-from hil.config import RealtimeSettings, load_experiment
-from hil.timing import merge, timing_summary
-from models.validate import ConfigError
+from psfb_hil.drivers.realtime import sleep_until, wait_until
+from psfb_hil.hil.bus import MULTICAST_BUS
+from psfb_hil.hil.config import RealtimeSettings, load_experiment
+from psfb_hil.hil.timing import merge, timing_summary
+from psfb_hil.models.validate import ConfigError
 
 from conftest import CONFIG, ROOT
 from test_integration import _hil, needs_netns
@@ -32,7 +32,7 @@ def test_realtime_settings_are_validated(tmp_path, bad, text):
         RealtimeSettings.from_dict(bad)
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump({"base": str(CONFIG), "run": {"realtime": bad}}))
-    r = subprocess.run([sys.executable, "-m", "hil", "sim", "--config", str(path), "--out", str(tmp_path / "o"),
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "sim", "--config", str(path), "--out", str(tmp_path / "o"),
                         "--duration", "0.01", "--quiet", "--no-plot"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and text in r.stderr
 
@@ -73,7 +73,7 @@ def test_cpu_latency_request_is_held_and_released():
     """The PM QoS request: held while its file is open (the kernel's value reads back as
     the strictest request), released on close; a missing device is one line, not a raise."""
     import struct
-    from drivers import realtime
+    from psfb_hil.drivers import realtime
     assert realtime.hold_cpu_latency(0, path="/nonexistent/cpu_dma_latency").startswith(
         "/nonexistent/cpu_dma_latency: No such file")
     if not os.access("/dev/cpu_dma_latency", os.R_OK | os.W_OK):
@@ -91,7 +91,7 @@ def test_cpu_latency_request_is_held_and_released():
 
 
 def test_plain_mode_asks_for_nothing():
-    from drivers.realtime import after_warmup, setup_realtime
+    from psfb_hil.drivers.realtime import after_warmup, setup_realtime
     rt = RealtimeSettings(mode="plain")
     lines = []
     got = setup_realtime(rt, "x", lines.append)

@@ -7,9 +7,9 @@ import sys
 
 import pytest
 
-from hil.bus import MULTICAST_BUS
-from hil.config import load_experiment
-from hil.replay import read_log, replay
+from psfb_hil.hil.bus import MULTICAST_BUS
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.replay import read_log, replay
 
 from conftest import CONFIG, ROOT
 from test_integration import _hil, needs_netns
@@ -45,7 +45,7 @@ def test_replay_of_a_lockstep_run_reproduces_its_commands_exactly(recorded, tmp_
 
 @needs_netns
 def test_replay_with_another_law_reports_where_it_diverges(recorded, tmp_path):
-    r = subprocess.run([sys.executable, "-m", "hil", "replay", str(recorded), "--config", str(CONFIG),
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "replay", str(recorded), "--config", str(CONFIG),
                         "--controller", "pid", "--out", str(tmp_path / "rep"), "--strict"],
                        cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 4, r.stderr
@@ -61,7 +61,7 @@ def test_damaged_log_is_read_as_far_as_it_goes(recorded, tmp_path):
                + lines[400:1000] + [lines[1000][:25]])               # a truncated last line
     path = tmp_path / "damaged.log"
     path.write_text("\n".join(damaged))
-    r = subprocess.run([sys.executable, "-m", "hil", "replay", str(path), "--config", str(CONFIG),
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "replay", str(path), "--config", str(CONFIG),
                         "--controller", "psfb", "--out", str(tmp_path / "rep")],
                        cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -75,6 +75,6 @@ def test_missing_or_unreadable_log_is_one_line(tmp_path):
     for path in (tmp_path / "none.log", tmp_path / "x.unknownformat"):
         if path.suffix != ".log":
             path.write_text("x")
-        r = subprocess.run([sys.executable, "-m", "hil", "replay", str(path), "--config", str(CONFIG)],
+        r = subprocess.run([sys.executable, "-m", "psfb_hil", "replay", str(path), "--config", str(CONFIG)],
                            cwd=ROOT, capture_output=True, text=True)
         assert r.returncode == 2 and r.stderr.count("\n") == 1 and "hil: error:" in r.stderr, r.stderr

@@ -15,11 +15,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from conftest import CONFIG, ROOT
-from drivers.frames import FRAME_CLASSES, PROFILE2_CRC, FrameClassifier, FrameSet
-from hil.bus import private_netns_works
-from hil.config import load_experiment
-from hil.offline import run_offline
-from hil.supervisor import Limits, SupervisionSettings, Supervisor
+from psfb_hil.drivers.frames import FRAME_CLASSES, PROFILE2_CRC, FrameClassifier, FrameSet
+from psfb_hil.hil.bus import private_netns_works
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.offline import run_offline
+from psfb_hil.hil.supervisor import Limits, SupervisionSettings, Supervisor
 
 TENDON, MAGLEV = FrameSet("tendon_rig"), FrameSet("maglev")
 
@@ -152,7 +152,7 @@ def test_e2e_window_on_arrays_counts_like_a_list_of_periods():
     errors_add); it holds what a list of the bad frames' periods holds, with the periods
     going back too (a ring that has to grow)."""
     import random
-    from hil.supervisor import SI_TOTAL
+    from psfb_hil.hil.supervisor import SI_TOTAL
     rng = random.Random(16)
     for _ in range(50):
         s = _sup(e2e_max_errors=1000, e2e_window_s=rng.choice([0.01, 0.05, 0.2]))
@@ -284,7 +284,7 @@ def test_law_nan_offline_gives_zero_commands_and_a_safe_stop():
             cmd.tau = np.full(len(cmd.tau), np.nan)
         return cmd
     ctrl.law.step = nan_after_1s
-    from hil import offline
+    from psfb_hil.hil import offline
     make = offline.make_cores
     offline.make_cores = lambda e, law_name=None: (rig, ctrl)
     try:
@@ -308,7 +308,7 @@ def test_frame_log_after_sigkill_holds_all_but_the_last_flush_interval(tmp_path)
     stamps = tmp_path / "stamps.txt"
     code = textwrap.dedent(f"""
         import time, can
-        from hil.control_node import FrameLog
+        from psfb_hil.hil.control_node import FrameLog
         log = FrameLog({str(log)!r}, flush_s=0.1)
         out = open({str(stamps)!r}, "w", buffering=1)
         k = 0
@@ -376,7 +376,7 @@ BAD_CONFIGS = [
 def test_bad_configs_one_line_exit_2(tmp_path, label, cfg, text):
     path = tmp_path / "bad.yaml"
     path.write_text(json.dumps(cfg))
-    r = subprocess.run([sys.executable, "-m", "hil", "sim", "--config", str(path), "--out", str(tmp_path / "o"),
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "sim", "--config", str(path), "--out", str(tmp_path / "o"),
                         "--duration", "0.01", "--no-plot"], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert r.returncode == 2, (label, r.stderr)
     lines = r.stderr.strip().splitlines()
@@ -404,7 +404,7 @@ def test_fault_suite_at_1khz_every_attempt_counts(tmp_path):
     measured once here in 320 attempts, beside a qemu guest). Both still show in the table
     and in every attempt's line, printed either way."""
     out = tmp_path / "faults"
-    r = subprocess.run([sys.executable, "-m", "hil", "faults", "--out", str(out), "--repeat", "5"], cwd=ROOT,
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "faults", "--out", str(out), "--repeat", "5"], cwd=ROOT,
                        capture_output=True, text=True, timeout=3000, env=dict(os.environ))
     print(r.stdout)
     print(r.stderr)          # one line per attempt: outcome, time to safe state, lateness if missed
@@ -443,7 +443,7 @@ def test_fault_suite_at_1khz_every_attempt_counts(tmp_path):
 def test_e2e_overhead_in_bus_load():
     """The E2E header (CRC byte + 4-bit counter) costs 56.1 - 49.9 = 6.2 points of the
     4-motor rig's 1 kHz bus load (benchmarks/busload.py prints every configuration)."""
-    from hil.busload import dlc_without_e2e, experiment_busload
+    from psfb_hil.hil.busload import dlc_without_e2e, experiment_busload
     exp = load_experiment("tendon-2link-4motor")
     assert dlc_without_e2e(TENDON["RIG_EncoderA"]) == 6 and dlc_without_e2e(TENDON["CTRL_AmpEnable"]) == 1
     _, with_e2e = experiment_busload(exp)

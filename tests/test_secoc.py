@@ -13,13 +13,13 @@ import yaml
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
-from drivers.frames import FrameSet
-from drivers.secoc import Sealer, Verifier, load_key, write_key
-from hil.bus import MULTICAST_BUS, in_private_netns
-from hil.config import load_experiment
-from hil.offline import run_offline
-from hil.replay import read_log
-from models.validate import ConfigError
+from psfb_hil.drivers.frames import FrameSet
+from psfb_hil.drivers.secoc import Sealer, Verifier, load_key, write_key
+from psfb_hil.hil.bus import MULTICAST_BUS, in_private_netns
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.offline import run_offline
+from psfb_hil.hil.replay import read_log
+from psfb_hil.models.validate import ConfigError
 
 from conftest import ROOT
 from test_integration import _hil, needs_netns
@@ -125,7 +125,7 @@ def test_key_files(tmp_path):
         load_key(p)
     with pytest.raises(ConfigError, match="No such file"):
         load_key(tmp_path / "none.key")
-    r = subprocess.run([sys.executable, "-m", "hil", "keygen", "--out", str(p)], cwd=ROOT, capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "keygen", "--out", str(p)], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "exists" in r.stderr
 
 
@@ -147,7 +147,7 @@ def test_secoc_config_errors_are_one_line(tmp_path):
     os.chmod(wide, 0o644)
     for cfg, words in ((classic, "need fd: true"), (_secoc_config(tmp_path, wide, "w.yaml"), "readable by group or others"),
                        (_secoc_config(tmp_path, tmp_path / "missing", "m.yaml"), "hil keygen --out")):
-        r = subprocess.run([sys.executable, "-m", "hil", "control", "--config", str(cfg), "--bus", "virtual:x",
+        r = subprocess.run([sys.executable, "-m", "psfb_hil", "control", "--config", str(cfg), "--bus", "virtual:x",
                             "--duration", "0.1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
         lines = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("compil")]
@@ -234,7 +234,7 @@ def test_fault_suite_security_scenarios_refuse_every_forged_frame(tmp_path):
     cfg.write_text(yaml.safe_dump({"base": str(ROOT / "configs" / "faults-tendon-1khz-secoc.yaml"),
                                    "bus": {"interface": "auto", "fd": True, "secoc": {"key_file": str(key)}}}))
     out = tmp_path / "faults"
-    r = subprocess.run([sys.executable, "-m", "hil", "faults", "--config", str(cfg), "--out", str(out), "--repeat", "2",
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "faults", "--config", str(cfg), "--out", str(out), "--repeat", "2",
                         "--only", "spoof", "--only", "replay", "--only", "key-mismatch"], cwd=ROOT,
                        capture_output=True, text=True, timeout=1800)
     print(r.stdout, r.stderr)

@@ -25,10 +25,10 @@ import yaml
 import numpy as np
 import pytest
 
-from drivers.frames import FrameSet
-from drivers.tendon_rig import DBC_NAME
-from hil.config import load_experiment
-from hil.offline import run_offline
+from psfb_hil.drivers.frames import FrameSet
+from psfb_hil.drivers.tendon_rig import DBC_NAME
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.offline import run_offline
 
 from conftest import CONFIG, ROOT
 
@@ -64,7 +64,7 @@ def vcan():
 
 
 def hil_cmd(*args) -> list[str]:
-    return [sys.executable, "-m", "hil", *args]
+    return [sys.executable, "-m", "psfb_hil", *args]
 
 
 def run_hil(*args, timeout=600) -> subprocess.CompletedProcess:
@@ -580,7 +580,7 @@ def test_canplayer_replay_of_recorded_secoc_commands_is_refused(vcan_fd, tmp_pat
     recorded by candump and played into a second run by canplayer (an outside node without
     the key): every one is refused (another session: bad MAC), the rig accepts nothing the
     controller did not seal, and the second run still equals offline."""
-    from drivers.secoc import write_key
+    from psfb_hil.drivers.secoc import write_key
     key = write_key(tmp_path / "key")
     cfg = tmp_path / "secoc.yaml"
     cfg.write_text(yaml.safe_dump({"base": str(FD_CONFIG),

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.cli import main
-from hil.sweep import run_sweep
-from hil.sweep_spec import expand, load_spec
+from psfb_hil.hil.cli import main
+from psfb_hil.hil.sweep import run_sweep
+from psfb_hil.hil.sweep_spec import expand, load_spec
 from tests.conftest import ROOT, free_port
 
 SMALL = ROOT / "tests" / "data" / "sweep-small.yaml"
@@ -176,7 +176,7 @@ def test_serial_sweep_writes_rows_summary_and_a_replayable_worst_case(serial_ref
         case = json.loads(next(p for p in (out / "cases").glob("*.json")
                                if cfg.read_text().count(p.stem)).read_text())
         o = tmp_path / law
-        r = subprocess.run([sys.executable, "-m", "hil", "sim", "--config", str(cfg), "--out", str(o), "--no-plot",
+        r = subprocess.run([sys.executable, "-m", "psfb_hil", "sim", "--config", str(cfg), "--out", str(o), "--no-plot",
                             "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, r.stderr
         summ = json.loads((o / "summary.json").read_text())
@@ -197,7 +197,7 @@ def test_grid_sweep_draws_a_heat_map(tmp_path):
 def test_scheduler_and_local_cluster_equal_serial_bit_for_bit(serial_reference, cluster, tmp_path):
     _, ref = serial_reference
     out = tmp_path / "sched"
-    r = subprocess.run([sys.executable, "-m", "hil", "sweep", str(SMALL), "--out", str(out), "--scheduler",
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "sweep", str(SMALL), "--out", str(out), "--scheduler",
                         cluster.address, "--no-worst"], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert f"Dask scheduler {cluster.address}, 2 workers" in r.stdout
@@ -213,7 +213,7 @@ def test_a_worker_killed_mid_sweep_loses_no_case(serial_reference, cluster, tmp_
     from distributed import Client
     _, ref = serial_reference
     out = tmp_path / "kill"
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "sweep", str(SMALL), "--out", str(out), "--scheduler",
+    proc = subprocess.Popen([sys.executable, "-m", "psfb_hil", "sweep", str(SMALL), "--out", str(out), "--scheduler",
                              cluster.address, "--no-worst"], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     killed = None
@@ -240,7 +240,7 @@ def test_a_worker_killed_mid_sweep_loses_no_case(serial_reference, cluster, tmp_
 def test_interrupted_sweep_keeps_its_cases_and_resume_runs_only_the_rest(serial_reference, tmp_path):
     _, ref = serial_reference
     out = tmp_path / "int"
-    cmd = [sys.executable, "-m", "hil", "sweep", str(SMALL), "--out", str(out), "--workers", "2", "--no-worst"]
+    cmd = [sys.executable, "-m", "psfb_hil", "sweep", str(SMALL), "--out", str(out), "--workers", "2", "--no-worst"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and proc.poll() is None:

@@ -1,4 +1,5 @@
-"""The installed package, not the repository: build the wheel, install it into a fresh venv
+"""The installed package, not the repository: build the wheel (it holds the one top-level
+package `psfb_hil`, the design-card folders copied through psfb_hil/'s links), install it into a fresh venv
 and run every packaged config from it for 0.1 s (`hil sim`), from a folder outside the
 repository. A packaged config must find everything it names (rig, controller, DBC, a replay
 table) inside the installed package.
@@ -26,13 +27,15 @@ RUNNER = r'''
 import json, sys
 sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in (getattr(f, "__module__", "") or "")
                     and "editable" not in type(f).__name__.lower()]
-import hil, drivers, controllers, virtual_rig, models, dbc, configs
-from hil.config import packaged_configs_dir
+import psfb_hil
+from psfb_hil import hil, drivers, controllers, virtual_rig, models, dbc, configs
+from psfb_hil.hil.config import packaged_configs_dir
 if sys.argv[1] == "where":
-    print(json.dumps({m.__name__: m.__file__ for m in (hil, drivers, controllers, virtual_rig, models, dbc, configs)}))
+    print(json.dumps({m.__name__: m.__file__ for m in (psfb_hil, hil, drivers, controllers, virtual_rig, models, dbc,
+                                                       configs)}))
     print(json.dumps(sorted(p.stem for p in packaged_configs_dir().glob("*.yaml"))))
     sys.exit(0)
-from hil.cli import main
+from psfb_hil.hil.cli import main
 sys.exit(main(sys.argv[1:]))
 '''
 
@@ -46,7 +49,11 @@ def venv(tmp_path_factory):
     wheels = list((tmp / "dist").glob("psfb_hil-*.whl"))
     assert len(wheels) == 1
     names = zipfile.ZipFile(wheels[0]).namelist()
-    assert not [n for n in names if n.startswith("tests/")]           # the tests are not packaged
+    tops = {n.split("/")[0] for n in names}
+    assert {t for t in tops if not t.endswith(".dist-info")} == {"psfb_hil"}   # one import namespace, no tests
+    assert {"psfb_hil/hil/cli.py", "psfb_hil/dbc/tendon_rig.dbc", "psfb_hil/configs/tendon-2link-4motor.yaml",
+            "psfb_hil/configs/controllers/replay_bias.csv"} <= set(names)
+    assert not [n for n in names if "__pycache__" in n]
     r = subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(tmp / "venv")],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -83,3 +90,13 @@ def test_every_packaged_config_runs_from_the_installed_wheel(venv):
                         "--duration", "0.1", "--no-plot", "--quiet", "--out", str(work / "replay")], cwd=work,
                        env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_the_console_script_of_the_wheel_is_the_hil_command(venv):
+    py, _, work, env = venv
+    r = subprocess.run([str(py.parent / "hil"), "sim", "--config", "maglev-zd1", "--duration", "0.05", "--no-plot",
+                        "--quiet", "--out", str(work / "script")], cwd=work, env=env, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (work / "script" / "summary.json").exists()
+    assert (py.parent / "hil").read_text().count("psfb_hil.hil.cli") == 1

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 
-from models.validate import ConfigError
+from psfb_hil.models.validate import ConfigError
 
 KINDS = ("crc", "repeat", "drop", "implausible", "tension-high", "slack", "link-range", "amp-fault")
 LINK_RANGE_RAD = 3.0

@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.jit import kernel, register_warmup
-from models.maglev import G, current_from_flux, flux_constant, flux_linkage, force, zero_power_gap
-from models.validate import ConfigError, as_float, no_extra_keys, require
+from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.models.maglev import G, current_from_flux, flux_constant, flux_linkage, force, zero_power_gap
+from psfb_hil.models.validate import ConfigError, as_float, no_extra_keys, require
 
 
 DISTURBANCE_CODES = {"none": 0.0, "step": 1.0, "sine": 2.0}

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.maglev import DBC_NAME, CurrentSensor, GapSensor, MaglevCodec, VoltageAmplifier
-from models.maglev import backemf_factor, inductance
-from virtual_rig.maglev_plant import MaglevPlant, MaglevRigParams
-from virtual_rig.rig_core import RecordRows, RigCoreBase
+from psfb_hil.drivers.maglev import DBC_NAME, CurrentSensor, GapSensor, MaglevCodec, VoltageAmplifier
+from psfb_hil.models.maglev import backemf_factor, inductance
+from psfb_hil.virtual_rig.maglev_plant import MaglevPlant, MaglevRigParams
+from psfb_hil.virtual_rig.rig_core import RecordRows, RigCoreBase
 
 NOISE_BLOCK = 1024        # periods of sensor noise drawn at once (gap, current per period)
 REC = ("t", "z", "z_dot", "i_c", "v", "force", "L", "B", "disturbance", "amp_on")

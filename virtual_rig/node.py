@@ -18,11 +18,11 @@ import time
 import can
 import numpy as np
 
-from drivers.canio import TxQueueFull, count_error_frame, is_bus_off, send_frame
-from drivers.realtime import after_warmup, sleep_until, wait_until
-from drivers.codes import CtrlState
-from virtual_rig.tendon_rig import TendonRigCore
-from models.errors import NodeError
+from psfb_hil.drivers.canio import TxQueueFull, count_error_frame, is_bus_off, send_frame
+from psfb_hil.drivers.realtime import after_warmup, sleep_until, wait_until
+from psfb_hil.drivers.codes import CtrlState
+from psfb_hil.virtual_rig.tendon_rig import TendonRigCore
+from psfb_hil.models.errors import NodeError
 
 
 CTRL_SAFE_STOP = CtrlState.SAFE_STOP      # CTRL_Status.State (drivers/codes.py, the DBCs' VAL_ tables)

@@ -16,12 +16,12 @@ from typing import Callable
 
 import numpy as np
 
-from drivers.canio import new_transport_counts, transport_summary
-from drivers.realtime import StallMeter
-from drivers.frames import FRAME_CLASSES, FrameClassifier
-from drivers.codes import RigState
-from models.jit import kernel, register_warmup
-from virtual_rig.injection import RigInjector
+from psfb_hil.drivers.canio import new_transport_counts, transport_summary
+from psfb_hil.drivers.realtime import StallMeter
+from psfb_hil.drivers.frames import FRAME_CLASSES, FrameClassifier
+from psfb_hil.drivers.codes import RigState
+from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.virtual_rig.injection import RigInjector
 
 RIG_STATES = {s.name: int(s) for s in RigState}            # RIG_Status.State by name (drivers/codes.py)
 

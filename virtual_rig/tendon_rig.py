@@ -23,11 +23,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.channels import Amplifier, Encoder, LoadCell
-from drivers.tendon_rig import DBC_NAME, TendonRigCodec
-from models.jit import kernel, register_warmup
-from virtual_rig.rig_core import RIG_STATES, RecordRows, RigCoreBase  # noqa: F401 - RIG_STATES re-exported
-from virtual_rig.tendon_plant import (PLANAR_TWO_LINK, TendonPlant, TendonRigParams, tendon_rk4_k,
+from psfb_hil.drivers.channels import Amplifier, Encoder, LoadCell
+from psfb_hil.drivers.tendon_rig import DBC_NAME, TendonRigCodec
+from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.virtual_rig.rig_core import RIG_STATES, RecordRows, RigCoreBase  # noqa: F401 - RIG_STATES re-exported
+from psfb_hil.virtual_rig.tendon_plant import (PLANAR_TWO_LINK, TendonPlant, TendonRigParams, tendon_rk4_k,
                                       tendon_tension_k)
 
 NOISE_BLOCK = 1024        # periods of load-cell noise drawn at once

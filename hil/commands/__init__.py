@@ -21,5 +21,5 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--debug", action="store_true", help="print the traceback of an error, not only its line")
     sub = ap.add_subparsers(dest="cmd", required=True)
     for verb in VERBS:
-        importlib.import_module(f"hil.commands.{verb}").add_parser(sub)
+        importlib.import_module(f"psfb_hil.hil.commands.{verb}").add_parser(sub)
     return ap

@@ -7,9 +7,9 @@ import os
 import sys
 from pathlib import Path
 
-from hil.bus import for_experiment, resolve_auto
-from hil.config import PACINGS, load_experiment
-from models.validate import ConfigError
+from psfb_hil.hil.bus import for_experiment, resolve_auto
+from psfb_hil.hil.config import PACINGS, load_experiment
+from psfb_hil.models.validate import ConfigError
 
 
 def progress_printer(prefix: str):
@@ -64,7 +64,7 @@ def cpu_s() -> float:
 
 def realtime_setup(exp, who: str):
     """Real-time set-up of this node (pacing: realtime only): (what it got, the settings)."""
-    from drivers.realtime import setup_realtime
+    from psfb_hil.drivers.realtime import setup_realtime
     if exp.run.pacing != "realtime":
         return {"mode": "lockstep"}, None
     rt = exp.run.realtime
@@ -75,7 +75,7 @@ def realtime_setup(exp, who: str):
 def read_log_checked(path: str):
     """(the log, its read problems {kind: count, non-zero only}); an unreadable log is a
     user error (hil.replay.LogError: one line, exit 2)."""
-    from hil.replay import read_log
+    from psfb_hil.hil.replay import read_log
     log = read_log(Path(path))
     return log, {k: v for k, v in log.counts.items() if k != "frames" and v}
 

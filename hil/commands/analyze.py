@@ -1,9 +1,9 @@
 """`hil analyze`: eigenvalues of the sampled closed loop (hil/analyze.py)."""
 from __future__ import annotations
 
-from hil.commands._options import with_capability
-from hil.config import load_experiment
-from models.validate import ConfigError
+from psfb_hil.hil.commands._options import with_capability
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.models.validate import ConfigError
 
 
 def add_parser(sub) -> None:
@@ -23,7 +23,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from hil.analyze import analyze, format_report, freeze_adaptation
+    from psfb_hil.hil.analyze import analyze, format_report, freeze_adaptation
 
     exp = with_capability(load_experiment(args.config).with_overrides(controller=args.controller), "analyze", "analyze")
     if args.delay is not None:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from hil.config import load_experiment
+from psfb_hil.hil.config import load_experiment
 
 
 def add_parser(sub) -> None:
@@ -17,7 +17,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from hil.busload import bus_rates, experiment_busload, measured_busload
+    from psfb_hil.hil.busload import bus_rates, experiment_busload, measured_busload
 
     exp = load_experiment(args.config)
     nominal, data = bus_rates(exp, args.bitrate)
@@ -34,7 +34,7 @@ def run(args) -> int:
         print("(bit-times: a frame's time on the wire in nominal bit times; kbit/s of the nominal rate)")
     print(f"bus load: {100 * frac:.1f} % of {nominal / 1e6:g} Mbit/s (limit for this rig: 60 %)")
     if args.log:
-        from hil.replay import read_log
+        from psfb_hil.hil.replay import read_log
         frames = read_log(Path(args.log)).frames          # an unreadable log: LogError, one line, exit 2
         m = measured_busload(frames, nominal, data)
         if m is None:

@@ -4,9 +4,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from hil.commands._options import read_log_checked, with_capability
-from hil.config import load_experiment
-from models.validate import ConfigError
+from psfb_hil.hil.commands._options import read_log_checked, with_capability
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.models.validate import ConfigError
 
 
 def add_parser(sub) -> None:
@@ -24,7 +24,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     import datetime
 
-    from hil.calibrate import (
+    from psfb_hil.hil.calibrate import (
         CalibrationError,
         calibrate,
         calibration_yaml,

@@ -6,10 +6,10 @@ import time
 from contextlib import ExitStack
 from pathlib import Path
 
-from hil.bus import describe, open_bus
-from hil.commands._options import cpu_s, experiment, experiment_options, node_bus, progress_printer, realtime_setup
-from hil.kernels import warm_experiment
-from hil.orchestrate import ended_text
+from psfb_hil.hil.bus import describe, open_bus
+from psfb_hil.hil.commands._options import cpu_s, experiment, experiment_options, node_bus, progress_printer, realtime_setup
+from psfb_hil.hil.kernels import warm_experiment
+from psfb_hil.hil.orchestrate import ended_text
 
 
 def add_parser(sub) -> None:
@@ -26,15 +26,15 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from hil.control_node import FrameLog, run_controller
-    from hil.results import write_results
+    from psfb_hil.hil.control_node import FrameLog, run_controller
+    from psfb_hil.hil.results import write_results
 
     exp = experiment(args)
     warm_experiment(exp)
     bus_cfg = node_bus(args, exp)
     core = exp.make_controller_core()
     if args.inject:
-        from hil.faults import inject_law
+        from psfb_hil.hil.faults import inject_law
         inject_law(core, args.inject)
     out = Path(args.out) if args.out else None
     log_path = Path(args.log) if args.log else (out / "frames.log" if out else None)
@@ -50,7 +50,7 @@ def run(args) -> int:
     would_path = (out / "would_command.log") if (dry and out is not None) else None
     sealer = None
     if exp.secoc_key_file is not None:
-        from drivers.secoc import Sealer, load_key
+        from psfb_hil.drivers.secoc import Sealer, load_key
         sealer = Sealer(load_key(exp.secoc_key_file), exp.secoc_offsets(core.codec))
     rt_got, rt = realtime_setup(exp, "control")
     wall0, cpu0 = time.monotonic(), cpu_s()

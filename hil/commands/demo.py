@@ -6,11 +6,11 @@ import subprocess
 import time
 from pathlib import Path
 
-from hil.bus import BusError, describe, in_private_netns
-from hil.commands._options import monitor_options
-from hil.config import load_experiment
-from hil.orchestrate import auto_transport, start_monitor, stop_monitor, supervisor_cmd
-from models.validate import ConfigError
+from psfb_hil.hil.bus import BusError, describe, in_private_netns
+from psfb_hil.hil.commands._options import monitor_options
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.orchestrate import auto_transport, start_monitor, stop_monitor, supervisor_cmd
+from psfb_hil.models.validate import ConfigError
 
 
 def add_parser(sub) -> None:
@@ -28,7 +28,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from hil.results import load_summary
+    from psfb_hil.hil.results import load_summary
 
     out = Path(args.out)
     exp = load_experiment(args.config)

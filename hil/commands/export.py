@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from hil.config import load_experiment
+from psfb_hil.hil.config import load_experiment
 
 
 def add_parser(sub) -> None:
@@ -18,7 +18,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from hil.export import export
+    from psfb_hil.hil.export import export
 
     exp = load_experiment(args.config)
     log = Path(args.log)

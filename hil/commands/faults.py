@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from hil.bus import MULTICAST_BUS, BusError, in_private_netns, private_netns_works
+from psfb_hil.hil.bus import MULTICAST_BUS, BusError, in_private_netns, private_netns_works
 
 
 def add_parser(sub) -> None:
@@ -26,11 +26,11 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from hil.faults import format_table, in_netns_now, load_profile, run_suite, suite_ok
+    from psfb_hil.hil.faults import format_table, in_netns_now, load_profile, run_suite, suite_ok
 
     out = Path(args.out)
     if args.reevaluate:
-        from hil.faults import reevaluate
+        from psfb_hil.hil.faults import reevaluate
         aggs, _ = reevaluate(out, progress=lambda line: print(line, file=sys.stderr, flush=True))
         print("\n".join(format_table(aggs)))
         ok = suite_ok(aggs)
@@ -41,7 +41,7 @@ def run(args) -> int:
         if not private_netns_works():
             raise BusError("hil faults: needs a private network namespace (unshare -n as root, else unshare -rn) for its bus")
         env = dict(os.environ, PSFB_FAULTS_NETNS="1")
-        cmd = in_private_netns([sys.executable, "-m", "hil", "faults", "--out", str(out), "--repeat", str(args.repeat),
+        cmd = in_private_netns([sys.executable, "-m", "psfb_hil", "faults", "--out", str(out), "--repeat", str(args.repeat),
                                 "--config", str(args.config),
                                 *(["--controller", args.controller] if args.controller else []),
                                 *sum((["--only", n] for n in args.only or []), [])])

@@ -4,7 +4,7 @@ from __future__ import annotations
 import json
 import time
 
-from hil.bus import LoopbackHub
+from psfb_hil.hil.bus import LoopbackHub
 
 
 def add_parser(sub) -> None:

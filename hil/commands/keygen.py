@@ -10,7 +10,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from drivers.secoc import write_key
+    from psfb_hil.drivers.secoc import write_key
     p = write_key(args.out, force=args.force)
     print(f"wrote a new AES-128 SecOC key to {p} (mode 0600); name it in bus.secoc.key_file of both "
           f"nodes' configs, never commit it")

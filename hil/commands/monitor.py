@@ -5,7 +5,7 @@ import sys
 import threading
 from pathlib import Path
 
-from hil.monitor import BusSource, FollowSource, MonitorModel
+from psfb_hil.hil.monitor import BusSource, FollowSource, MonitorModel
 
 
 def add_parser(sub) -> None:
@@ -27,10 +27,10 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from hil.commands._options import parse_bus_option
-    from hil.config import load_experiment
-    from hil.monitor_page import serve
-    from models.validate import ConfigError
+    from psfb_hil.hil.commands._options import parse_bus_option
+    from psfb_hil.hil.config import load_experiment
+    from psfb_hil.hil.monitor_page import serve
+    from psfb_hil.models.validate import ConfigError
 
     exp = load_experiment(args.config).with_overrides(controller=args.controller)
     if args.window <= 0 or args.update_ms < 20 or args.plot_rate < 0:
@@ -40,7 +40,7 @@ def run(args) -> int:
     if args.follow:
         source = FollowSource(Path(args.follow), model, say=lambda s: print(s, file=sys.stderr, flush=True))
     else:
-        from hil.bus import for_experiment
+        from psfb_hil.hil.bus import for_experiment
         source = BusSource(for_experiment(parse_bus_option(args.bus), exp.bus), model)
     reader = threading.Thread(target=source.run, name="monitor-reader", daemon=True)
     reader.start()

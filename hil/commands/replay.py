@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from hil.commands._options import read_log_checked, with_capability
-from hil.config import load_experiment
+from psfb_hil.hil.commands._options import read_log_checked, with_capability
+from psfb_hil.hil.config import load_experiment
 
 
 def add_parser(sub) -> None:
@@ -21,8 +21,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from hil.replay import replay
-    from hil.results import write_results
+    from psfb_hil.hil.replay import replay
+    from psfb_hil.hil.results import write_results
 
     exp = with_capability(load_experiment(args.config).with_overrides(controller=args.controller), "replay", "replay")
     log, damaged = read_log_checked(args.log)

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.bus import describe, open_bus
-from hil.commands._options import cpu_s, experiment, experiment_options, node_bus, progress_printer, realtime_setup
-from hil.kernels import warm_experiment
-from hil.orchestrate import ended_text
+from psfb_hil.hil.bus import describe, open_bus
+from psfb_hil.hil.commands._options import cpu_s, experiment, experiment_options, node_bus, progress_printer, realtime_setup
+from psfb_hil.hil.kernels import warm_experiment
+from psfb_hil.hil.orchestrate import ended_text
 
 
 def add_parser(sub) -> None:
@@ -26,20 +26,20 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from hil.control_node import FrameLog
-    from hil.offline import n_periods
-    from virtual_rig.node import RigTiming, run_rig
+    from psfb_hil.hil.control_node import FrameLog
+    from psfb_hil.hil.offline import n_periods
+    from psfb_hil.virtual_rig.node import RigTiming, run_rig
 
     exp = experiment(args)
     warm_experiment(exp)
     bus_cfg = node_bus(args, exp)
     core = exp.make_rig_core()
     if args.inject:
-        from virtual_rig.injection import RigInjector
+        from psfb_hil.virtual_rig.injection import RigInjector
         core.injector = RigInjector(args.inject, clock=time.monotonic)
     verifier = None
     if exp.secoc_key_file is not None:
-        from drivers.secoc import Verifier, load_key, new_nonce
+        from psfb_hil.drivers.secoc import Verifier, load_key, new_nonce
         core.session_nonce = new_nonce()
         verifier = Verifier(load_key(exp.secoc_key_file), exp.secoc_offsets(core.codec), core.session_nonce)
     timing = RigTiming(n_periods(exp))

@@ -4,11 +4,11 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-from hil.bus import in_private_netns
-from hil.commands._options import experiment_options, explicit_bus, monitor_options
-from hil.config import load_experiment
-from hil.kernels import warm_experiment
-from hil.orchestrate import auto_transport, run_two_processes, start_monitor, stop_monitor, supervisor_cmd
+from psfb_hil.hil.bus import in_private_netns
+from psfb_hil.hil.commands._options import experiment_options, explicit_bus, monitor_options
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.kernels import warm_experiment
+from psfb_hil.hil.orchestrate import auto_transport, run_two_processes, start_monitor, stop_monitor, supervisor_cmd
 
 
 def add_parser(sub) -> None:
@@ -26,8 +26,8 @@ def run(args) -> int:
     # compile (or load) this experiment's kernels here once, so the two nodes only load the cache
     warm_experiment(load_experiment(args.config).with_overrides(controller=args.controller))
     if args.inject:
-        from hil.faults import LAW_KINDS
-        from virtual_rig.injection import KINDS, parse_specs
+        from psfb_hil.hil.faults import LAW_KINDS
+        from psfb_hil.virtual_rig.injection import KINDS, parse_specs
         parse_specs(args.inject, tuple(KINDS) + tuple(LAW_KINDS))      # one line for a bad spec, before anything runs
     monitor = start_monitor(args.config, out / "frames.log", args.monitor_port, args.controller) if args.monitor else None
     try:

@@ -6,8 +6,8 @@ import sys
 import time
 from pathlib import Path
 
-from hil.commands._options import experiment, experiment_options, progress_printer
-from models.validate import ConfigError
+from psfb_hil.hil.commands._options import experiment, experiment_options, progress_printer
+from psfb_hil.models.validate import ConfigError
 
 
 def add_parser(sub) -> None:
@@ -22,8 +22,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from hil.offline import run_offline
-    from hil.results import write_results
+    from psfb_hil.hil.offline import run_offline
+    from psfb_hil.hil.results import write_results
 
     exp = experiment(args)
     out = Path(args.out)
@@ -33,7 +33,7 @@ def run(args) -> int:
         if args.log:
             raise ConfigError("--log: the continuous run exchanges no frames; log a sampled run (drop --continuous)")
         return _sim_continuous(exp, out, args)
-    from hil.control_node import FrameLog
+    from psfb_hil.hil.control_node import FrameLog
     log = FrameLog(Path(args.log) if args.log else None)
     t0 = time.perf_counter()
     try:
@@ -56,9 +56,9 @@ def run(args) -> int:
 
 
 def _sim_continuous(exp, out: Path, args) -> int:
-    from hil.continuous import plot_estimates, run_continuous, write_table
-    from hil.gain_report import gain_report
-    from hil.results import plot_results, write_results
+    from psfb_hil.hil.continuous import plot_estimates, run_continuous, write_table
+    from psfb_hil.hil.gain_report import gain_report
+    from psfb_hil.hil.results import plot_results, write_results
 
     report = gain_report(exp)
     print("\n".join(report))

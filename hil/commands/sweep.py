@@ -4,9 +4,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from hil.sweep import run_sweep
-from hil.sweep_spec import load_spec
-from models.validate import ConfigError
+from psfb_hil.hil.sweep import run_sweep
+from psfb_hil.hil.sweep_spec import load_spec
+from psfb_hil.models.validate import ConfigError
 
 
 def add_parser(sub) -> None:

@@ -23,15 +23,15 @@ import importlib
 from pathlib import Path
 from typing import Any
 
-from models.errors import ConfigError
+from psfb_hil.models.errors import ConfigError
 
 # hil.config.Experiment, which holds its kind; not imported here (hil.config imports this package)
 Experiment = Any
 
 # name -> "module:Class"; imported when first asked for (adding a kind adds one line here)
 RIG_KINDS: dict[str, str] = {
-    "tendon": "hil.rigs.tendon:TendonKind",
-    "maglev": "hil.rigs.maglev:MaglevKind",
+    "tendon": "psfb_hil.hil.rigs.tendon:TendonKind",
+    "maglev": "psfb_hil.hil.rigs.maglev:MaglevKind",
 }
 DEFAULT_KIND = "tendon"
 
@@ -74,8 +74,8 @@ class RigKind(abc.ABC):
     @property
     def laws(self) -> dict[str, type]:
         """This kind's laws by registry name (controllers.base.REGISTRY serves every kind)."""
-        import controllers  # noqa: F401  (registration of every law)
-        from controllers.base import REGISTRY
+        import psfb_hil.controllers  # noqa: F401  (registration of every law)
+        from psfb_hil.controllers.base import REGISTRY
         return {k: v for k, v in REGISTRY.items() if getattr(v, "rig_kind", DEFAULT_KIND) == self.name}
 
     def check_law(self, law: str, where: str) -> str:

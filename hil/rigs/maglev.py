@@ -21,14 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.maglev import (MaglevMeasurement, MaglevModel)
-from drivers.maglev import CurrentSensor, GapSensor, MaglevCodec, MaglevSensorAssembler, VoltageAmplifier
-from hil.control_core import ControllerCoreBase
-from hil.results import MaglevSummary
-from hil.rigs import MonitorView, RigKind
-from hil.supervisor import Limits
-from models.maglev import GapTrajectory
-from models.validate import as_float, no_extra_keys, require
+from psfb_hil.controllers.maglev import (MaglevMeasurement, MaglevModel)
+from psfb_hil.drivers.maglev import CurrentSensor, GapSensor, MaglevCodec, MaglevSensorAssembler, VoltageAmplifier
+from psfb_hil.hil.control_core import ControllerCoreBase
+from psfb_hil.hil.results import MaglevSummary
+from psfb_hil.hil.rigs import MonitorView, RigKind
+from psfb_hil.hil.supervisor import Limits
+from psfb_hil.models.maglev import GapTrajectory
+from psfb_hil.models.validate import as_float, no_extra_keys, require
 
 SETTLED_AFTER_S = 5.0          # the "after 5 s" figures
 
@@ -240,7 +240,7 @@ class MaglevKind(RigKind):
     box_metrics = ("rms_error_mm", "max_error_mm", "peak_voltage_v")
 
     def load(self, path, d, rig_dict, cdict, ctrl_path, rig_path, run, bus):
-        from hil.config import Experiment, limits_of
+        from psfb_hil.hil.config import Experiment, limits_of
         where = str(path)
         no_extra_keys(cdict, {"description", "model", "hardware", "laws", "limits"}, str(ctrl_path))
         model = MaglevModel.from_dict(require(cdict, "model", str(ctrl_path), dict), f"{ctrl_path}.model")
@@ -255,11 +255,11 @@ class MaglevKind(RigKind):
                           limits=limits_of(cdict, 1, ctrl_path, MaglevLimits))
 
     def rig_params(self, exp):
-        from virtual_rig.maglev_plant import MaglevRigParams
+        from psfb_hil.virtual_rig.maglev_plant import MaglevRigParams
         return MaglevRigParams.from_dict(exp.rig_dict, where=str(exp.rig_path))
 
     def make_rig_core(self, exp):
-        from virtual_rig.maglev_rig import MaglevRigCore
+        from psfb_hil.virtual_rig.maglev_rig import MaglevRigCore
         return MaglevRigCore(self.rig_params(exp), exp.run.period_s, delay_periods=exp.run.command_delay_periods,
                              watchdog_s=exp.run.watchdog_s, lockstep=exp.run.pacing == "lockstep",
                              dbc=exp.dbc_name)
@@ -269,7 +269,7 @@ class MaglevKind(RigKind):
         return MaglevCodec(hw.gap, hw.current, hw.amplifier, exp.model.l_pm_m, channel=channel, dbc=exp.dbc_name)
 
     def make_law(self, exp, law):
-        from controllers.base import make_law
+        from psfb_hil.controllers.base import make_law
         traj = GapTrajectory.from_dict(exp.trajectory, f"{exp.path}.trajectory")
         return make_law(law, self.name, exp.model, exp.gains(law), traj, exp.run.period_s,
                         where=f"{exp.controller_path}: laws.{law}", base_dir=exp.controller_path.parent)
@@ -297,7 +297,7 @@ class MaglevKind(RigKind):
                 "final_state", "ud_clipped", "ic_limited", "clamps"]
 
     def case_metrics(self, res, settle_s, rig, ctrl):
-        from hil.sweep_run import finite_or_none as _f
+        from psfb_hil.hil.sweep_run import finite_or_none as _f
         truth = rig.truth()
         t, e = res["t"], res["e"] * 1e3
         el = e[t >= settle_s]
@@ -352,7 +352,7 @@ class MaglevMonitorView(MonitorView):
     def figures(self, src, fig, lines, exp):
         from bokeh.models import Span
 
-        from hil.monitor_page import RED
+        from psfb_hil.hil.monitor_page import RED
         f1 = fig("gap z and desired z_d", "mm")
         lines(f1, src, ["z", "z_d"], ["z", "z_d"], ["solid", "dashed"])
         f2 = fig("gap error e = z_d − z", "mm")

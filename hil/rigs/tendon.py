@@ -8,10 +8,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from drivers.channels import Amplifier, Encoder, LoadCell
-from hil.rigs import MonitorView, RigKind
-from hil.supervisor import Limits
-from models.validate import ConfigError, as_float, as_vector, no_extra_keys, require
+from psfb_hil.drivers.channels import Amplifier, Encoder, LoadCell
+from psfb_hil.hil.rigs import MonitorView, RigKind
+from psfb_hil.hil.supervisor import Limits
+from psfb_hil.models.validate import ConfigError, as_float, as_vector, no_extra_keys, require
 
 
 @dataclass(frozen=True)
@@ -60,9 +60,9 @@ class TendonKind(RigKind):
 
     # ---------------------------------------------------------------- loading
     def load(self, path, d, rig_dict, cdict, ctrl_path, rig_path, run, bus):
-        from controllers.base import ControllerModel
-        from hil.config import Experiment, limits_of, load_curve_file
-        from models.trajectory import trajectory_from_dict
+        from psfb_hil.controllers.base import ControllerModel
+        from psfb_hil.hil.config import Experiment, limits_of, load_curve_file
+        from psfb_hil.models.trajectory import trajectory_from_dict
         where = str(path)
         tend = rig_dict.get("tendons")
         if isinstance(tend, dict) and isinstance(tend.get("tendon_curve"), str):
@@ -86,7 +86,7 @@ class TendonKind(RigKind):
 
     # ---------------------------------------------------------------- rig side
     def rig_params(self, exp):
-        from virtual_rig.tendon_plant import TendonRigParams
+        from psfb_hil.virtual_rig.tendon_plant import TendonRigParams
         p = TendonRigParams.from_dict(exp.rig_dict, where=str(exp.rig_path))
         if (p.n, p.m) != (exp.model.n, exp.model.m):
             raise ConfigError(f"{exp.rig_path}: rig has n={p.n}, m={p.m} but controller file "
@@ -94,7 +94,7 @@ class TendonKind(RigKind):
         return p
 
     def make_rig_core(self, exp):
-        from virtual_rig.tendon_rig import TendonRigCore
+        from psfb_hil.virtual_rig.tendon_rig import TendonRigCore
         return TendonRigCore(self.rig_params(exp), exp.run.period_s, delay_periods=exp.run.command_delay_periods,
                              watchdog_s=exp.run.watchdog_s, lockstep=exp.run.pacing == "lockstep",
                              dbc=exp.dbc_name)
@@ -103,18 +103,18 @@ class TendonKind(RigKind):
     def controller_codec(self, exp, channel=None):
         """The layout of this rig, the controller's own view of the sensors and amplifiers
         (the hardware section)."""
-        from drivers.tendon_rig import TendonRigCodec
+        from psfb_hil.drivers.tendon_rig import TendonRigCodec
         hw = exp.hardware
         return TendonRigCodec(exp.model.n, exp.model.m, hw.encoder, hw.cells, hw.amplifier, channel=channel,
                               dbc=exp.dbc_name)
 
     def make_law(self, exp, law):
-        from controllers.base import make_law
+        from psfb_hil.controllers.base import make_law
         return make_law(law, self.name, exp.model, exp.gains(law), exp.trajectory, exp.run.period_s,
                         where=f"{exp.controller_path}: laws.{law}", base_dir=exp.controller_path.parent)
 
     def make_controller_core(self, exp, law=None):
-        from hil.control_core import TendonControllerCore
+        from psfb_hil.hil.control_core import TendonControllerCore
         codec = self.controller_codec(exp)
         return TendonControllerCore(exp.make_law(law), codec, exp.run.period_s, exp.supervisor(codec),
                                     self.step_limits(exp, codec))
@@ -138,7 +138,7 @@ class TendonKind(RigKind):
 
     def plot(self, exp, out, res, title, truth=None):
         """The run's PNGs (errors, torques, tensions); the rig's truth is not needed."""
-        from hil.results import plot_results
+        from psfb_hil.hil.results import plot_results
         return plot_results(out, res, title)
 
     def describe(self, exp):
@@ -152,7 +152,7 @@ class TendonKind(RigKind):
                     "clamps"]
 
     def case_metrics(self, res, settle_s, rig, ctrl):
-        from hil.sweep_run import finite_or_none as _f
+        from psfb_hil.hil.sweep_run import finite_or_none as _f
         truth = rig.truth()
         t, e = res["t"], np.degrees(res["e"])
         n = e.shape[1] if e.ndim == 2 else 1
@@ -188,7 +188,7 @@ class TendonMonitorView(MonitorView):
     and motor angles [deg] per tendon."""
 
     def __init__(self, exp, codec):
-        from drivers.channels import EncoderUnwrapper
+        from psfb_hil.drivers.channels import EncoderUnwrapper
         self.codec, self.lay, self.traj = codec, codec.layout, exp.trajectory
         n, m = exp.model.n, exp.model.m
         self.cols = {"t": "s"}
@@ -223,7 +223,7 @@ class TendonMonitorView(MonitorView):
 
     def figures(self, src, fig, lines, exp):
         from bokeh.models import Range1d, Span
-        from hil.monitor_page import RED as red
+        from psfb_hil.hil.monitor_page import RED as red
         n, m = exp.model.n, exp.model.m
         f1 = fig("link angles q and desired q_d", "deg")
         lines(f1, src, [c for i in range(n) for c in (f"q{i + 1}", f"qd{i + 1}")],
