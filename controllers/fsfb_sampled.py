@@ -110,6 +110,14 @@ _OUT_NAMES = ("e", "ed", "r", "qd", "a", "a0", "f_d", "f0", "eta_f", "g", "omega
 
 @register("fsfb")
 class SampledFSFB(ContinuousLaw):
+    # the actuator step's gains, set by actuator_gains() ((S.0)-(S.3), (3.24))
+    kf: np.ndarray
+    kl: np.ndarray
+    jn: np.ndarray
+    kappa: np.ndarray
+    kf1: float
+    kf2: float
+
     gain_keys = {"alpha", "Kp", "phi_hat", "J_hat", "B_hat", "Kf", "KL", "J_design", "kappa", "kf1", "kf2",
                  "velocity_cutoff_rad_s", "source"}
 

@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import abc
 
+from typing import Any
+
 import numpy as np
 
 from psfb_hil.controllers.base import register
@@ -213,7 +215,7 @@ class PSFB(AdaptiveLinkLaw):
         `_derivs_reference`; tests/test_psfb.py checks that both agree."""
         use_ref = self.reference if reference is None else reference
         d, xc = self._eval_kernel(t, xc, meas, use_ref)
-        ev = {k: v.copy() for k, v in zip(K.OUT_NAMES, self._outs)}
+        ev: dict[str, Any] = {k: v.copy() for k, v in zip(K.OUT_NAMES, self._outs)}
         m = self.model.m
         xs = self.layout.split(xc.copy())
         ev.update(xs=xs, d=d, eps_dot=(ev.pop("eps_d0"), ev.pop("eps_d1"), ev.pop("eps_d2")),

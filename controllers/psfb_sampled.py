@@ -37,6 +37,8 @@ step needs (d omega_d/dt) is replaced by its smooth, trajectory-determined part 
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from psfb_hil.controllers.base import register
@@ -245,6 +247,14 @@ def actuator_gains(law, gains: dict, m: int) -> None:
 
 @register("psfb")
 class SampledPSFB(AdaptiveLinkLaw):
+    # the actuator step's gains, set by actuator_gains() ((S.0)-(S.3), (3.24))
+    kf: np.ndarray
+    kl: np.ndarray
+    jn: np.ndarray
+    kappa: np.ndarray
+    kf1: float
+    kf2: float
+
     matrix_ks = True
     gain_keys = {"alpha1", "alpha2", "alpha3", "k", "Ks", "Gamma", "Kf", "KL", "J_design", "kappa",
                  "kf1", "kf2", "Gamma1", "phi1_hat0", "f_max", "tau_max", "anti_windup", "source"}
@@ -320,7 +330,7 @@ class SampledPSFB(AdaptiveLinkLaw):
         psfb_sampled_eval(d, np.ascontiguousarray(xc, dtype=float), np.asarray(meas.q, dtype=float),
                           self._motor_angle(meas), np.asarray(meas.tension, dtype=float),
                           self.yd0e0, *args, self._outs, xdot)
-        ev = {k: v.copy() for k, v in zip(self._OUT_NAMES, self._outs)}
+        ev: dict[str, Any] = {k: v.copy() for k, v in zip(self._OUT_NAMES, self._outs)}
         ev["xs"] = self.layout.split(np.array(xc, dtype=float))
         ev["thd_hat"] = ev["xs"]["eps0"][self.model.m:]
         ev["xdot"] = xdot

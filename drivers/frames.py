@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
+from typing import Any, Protocol
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
@@ -285,6 +286,21 @@ class MessageCodec:
         return Decoded(self.name, "ok", int(vals.get("Counter", 0)), vals)
 
 
+class RigCodec(Protocol):
+    """What the shared cores (hil/control_core.ControllerCoreBase, virtual_rig/rig_core.RigCoreBase)
+    and the monitor ask of a rig kind's codec (drivers/tendon_rig.TendonRigCodec,
+    drivers/maglev.MaglevCodec); everything else is the kind's own."""
+
+    frames: "FrameSet"
+    layout: Any             # .sensor_messages, .command_messages: the kind's message names
+    axes: int               # amplifier axes (Enable_i / Enabled_i / Clamped_i, i = 1..axes)
+    channel: str | None
+
+    def message(self, name: str, values: dict, counter: int) -> can.Message: ...
+
+    def command_codes_into(self, vals: np.ndarray, out: np.ndarray) -> None: ...
+
+
 class FrameSet:
     """All message codecs of one DBC, looked up by name or by arbitration id."""
 
@@ -329,6 +345,18 @@ class FrameSet:
             if signal in self.by_name[name].signal_index:
                 return name, signal
         raise KeyError(f"{self.name}.dbc: {signal} is in none of {messages}")
+
+    def numbered(self, message: str, prefix: str, count: int) -> list[str]:
+        """The signals `<prefix>_1` ... `<prefix>_<count>` of `message`: one per amplifier axis
+        (CTRL_AmpEnable.Enable_i, RIG_Status.Enabled_i and Clamped_i). A DBC may carry more
+        than a rig uses (tendon_rig.dbc has 6 for the 4-motor and the 6-tendon rig);
+        KeyError if it carries fewer."""
+        sig = self.by_name[message].signal_index
+        out = [f"{prefix}_{i + 1}" for i in range(count)]
+        missing = [s for s in out if s not in sig]
+        if missing:
+            raise KeyError(f"{self.name}.dbc: {message} lacks {', '.join(missing)} ({count} amplifier axes)")
+        return out
 
     def ids_sent_by(self, node: str) -> set[int]:
         """Arbitration ids the DBC lists as sent by `node` (its own frames)."""

@@ -93,7 +93,6 @@ class MaglevLayout:
     sensor_messages: tuple = ("RIG_GapSensor", "RIG_CoilCurrent")
     command_messages: tuple = ("CTRL_CoilVoltage",)
     commands: tuple = (("CTRL_CoilVoltage", "Voltage"),)      # (message, signal) per amplifier axis
-    m: int = 1                         # amplifier axes (CTRL_AmpEnable.Enable_1)
 
     @classmethod
     def of(cls, frames: FrameSet) -> "MaglevLayout":
@@ -110,6 +109,7 @@ class MaglevCodec:
                  pm_thickness_m: float, channel: str | None = None, dbc: str = DBC_NAME):
         self.frames = FrameSet(dbc)
         self.layout = MaglevLayout.of(self.frames)
+        self.axes = len(self.layout.commands)          # one amplifier: the coil (Enable_1)
         self.gap, self.current, self.amp = gap, current, amplifier
         self.l_pm = float(pm_thickness_m)
         self.channel = channel

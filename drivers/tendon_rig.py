@@ -186,6 +186,7 @@ class TendonRigCodec:
                  amplifier: Amplifier, channel: str | None = None, dbc: str = DBC_NAME):
         self.frames = FrameSet(dbc)
         self.layout = Layout(n, m, self.frames)
+        self.axes = m                                  # one amplifier per motor (Enable_1 .. Enable_m)
         # the counts go on the wire in the bits the DBC gives them (16 low bits on classic
         # CAN, the full 32-bit counter on CAN FD): the receiver unwraps with the same width
         msg, sig = self.layout.links[0]

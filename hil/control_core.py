@@ -15,7 +15,7 @@ from psfb_hil.controllers.base import Controller
 from psfb_hil.drivers.canio import new_transport_counts, transport_summary
 from psfb_hil.drivers import codec_kernels as ck
 from psfb_hil.drivers.frames import (A_BAD, A_COUNTER, A_OK, A_SLOT, FRAME_CLASSES, FrameClassifier,
-                            feed_ok_kernel)
+                            RigCodec, feed_ok_kernel)
 from psfb_hil.drivers.tendon_rig import (SensorAssembler, TendonRigCodec, command_codes_kernel, pack_channels,
                                 sensor_values)
 from psfb_hil.drivers.codes import CtrlState
@@ -139,7 +139,7 @@ class ControllerCoreBase(abc.ABC):
     (tendon: `tendon_answer`, codes, command frames, the results row); Python only for what a
     kernel reports (a fault to latch, a first frame of a class, RIG_Status)."""
 
-    def __init__(self, law, codec, assembler, period_s: float, supervisor: Supervisor | None = None,
+    def __init__(self, law, codec: RigCodec, assembler, period_s: float, supervisor: Supervisor | None = None,
                  step_limits: dict | None = None):
         self.law = law
         self.codec = codec
@@ -177,7 +177,9 @@ class ControllerCoreBase(abc.ABC):
         rs = fs["RIG_Status"]
         self._rig_status_mi = rs.mi
         self._rig_cols = (rs.signal_index["State"], rs.signal_index["WatchdogTripped"], rs.signal_index["AmpFault"])
-        self._enabled_cols = [rs.signal_index[f"Enabled_{i + 1}"] for i in range(codec.layout.m)]
+        # one Enabled_i / Enable_i per amplifier axis, as many as the DBC has (any rig kind)
+        self._enabled_cols = [rs.signal_index[s] for s in fs.numbered("RIG_Status", "Enabled", codec.axes)]
+        self._enable_signals = fs.numbered("CTRL_AmpEnable", "Enable", codec.axes)
         self._rig_vals: np.ndarray | None = None
         self._amps_on = True
         self._row = 0                     # results rows recorded (one per answered sensor set)
@@ -343,7 +345,7 @@ class ControllerCoreBase(abc.ABC):
 
     def enable_frame(self, enable: bool, clear_fault: bool = False):
         on = enable and not self.sup.faulted
-        vals = {f"Enable_{i + 1}": int(on) for i in range(self.codec.layout.m)}
+        vals = {s: int(on) for s in self._enable_signals}
         vals["ClearFault"] = int(clear_fault)
         return self.codec.message("CTRL_AmpEnable", vals, self._next("CTRL_AmpEnable"))
 

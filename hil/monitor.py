@@ -141,10 +141,10 @@ class MonitorModel:
             if self.ctrl["fault"] != "none" and self.first_fault is None:
                 self.first_fault = (self.ctrl["fault"], max(self.k, 0) * self.T)
         elif name == "RIG_Status":
-            m = self.codec.layout.m
+            fs = self.codec.frames
             self.rig.update(state=RIG_NAMES.get(vals["State"], str(vals["State"])),
-                            enabled=[vals.get(f"Enabled_{j + 1}", 0) for j in range(m)],
-                            clamped=[vals.get(f"Clamped_{j + 1}", 0) for j in range(m)],
+                            enabled=[vals[s] for s in fs.numbered("RIG_Status", "Enabled", self.codec.axes)],
+                            clamped=[vals[s] for s in fs.numbered("RIG_Status", "Clamped", self.codec.axes)],
                             watchdog=vals.get("WatchdogTripped", 0), amp_fault=vals.get("AmpFault", 0),
                             at_magnet=vals.get("AtMagnet", 0), on_stop=vals.get("OnStop", 0),
                             rx_errors=vals.get("RxErrors", 0), seen=True)

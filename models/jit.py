@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Callable
+from typing import Any, Callable
 
 import numba
 import numpy as np
@@ -93,7 +93,7 @@ def kernel(fn=None, **options):
     fastmath stays off: the compiled kernels must give the interpreted results to rounding
     (tests compare them), and error_model='numpy' makes a division by zero give inf/nan like
     numpy instead of raising (the supervisor catches the non-finite output)."""
-    opts = {"cache": True, "error_model": "numpy"}
+    opts: dict[str, Any] = {"cache": True, "error_model": "numpy"}
     opts.update(options)
 
     def wrap(f):

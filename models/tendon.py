@@ -28,6 +28,7 @@ class LinkModel:
     name = "abstract"
     n: int
     param_names: tuple[str, ...]
+    code: int                          # the regressor kernels' model code (ONE_LINK, PLANAR_TWO_LINK)
 
     def mass_matrix(self, phi: np.ndarray, q: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -108,6 +109,8 @@ class PlanarTwoLink(LinkModel):
 
 def _call_regressor(model, fn, *vectors):
     """Run a regressor kernel on vectors promoted to one dtype (float64 or complex128)."""
+    dt: type[np.float64] | type[np.complex128]
+    args: tuple[np.ndarray, ...] | list[np.ndarray]
     if all(type(v) is np.ndarray and v.dtype == np.float64 for v in vectors):
         dt, args = np.float64, vectors                  # the hot path: real, already arrays
     else:

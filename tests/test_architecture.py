@@ -209,3 +209,26 @@ def test_config_is_frozen_and_overrides_are_validated_again():
         exp.with_run(period_s=0.5)
     with pytest.raises(ConfigError, match="command_delay_periods: a real-time rig"):
         exp.with_overrides(pacing="realtime").with_run(command_delay_periods=0)
+
+
+@pytest.mark.parametrize("config", ["tendon-2link-4motor", "tendon-2link-6tendon", "maglev-zd1"])
+def test_every_codec_has_the_shape_the_shared_cores_ask_for(config):
+    """drivers.frames.RigCodec: the shared cores take the amplifier axes from the codec and the
+    DBC's numbered signals, not from a tendon layout (the maglev's layout has no `m`)."""
+    import dataclasses
+    from psfb_hil.drivers.frames import RigCodec
+    from psfb_hil.drivers.maglev import MaglevLayout
+    from psfb_hil.hil.config import load_experiment
+    assert "m" not in {f.name for f in dataclasses.fields(MaglevLayout)}
+    exp = load_experiment(config)
+    ctrl, rig = exp.make_controller_core(), exp.make_rig_core()
+    for codec in (ctrl.codec, rig.codec):
+        for name in ("frames", "layout", "axes", "channel", "message", "command_codes_into"):
+            assert hasattr(codec, name), (config, name)
+    assert set(RigCodec.__annotations__) == {"frames", "layout", "axes", "channel"}
+    axes = ctrl.codec.axes
+    assert axes == rig.n_axes == (1 if exp.kind.name == "maglev" else exp.model.m)
+    frame = ctrl.enable_frame(True)
+    vals = ctrl.codec.frames.db.decode_message(frame.arbitration_id, frame.data)
+    assert [vals[f"Enable_{i + 1}"] for i in range(axes)] == [1] * axes
+    assert sum(v for k, v in vals.items() if k.startswith("Enable_")) == axes     # the unused ones stay 0

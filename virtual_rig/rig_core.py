@@ -20,6 +20,7 @@ from psfb_hil.drivers.canio import new_transport_counts, transport_summary
 from psfb_hil.drivers.realtime import StallMeter
 from psfb_hil.drivers.frames import FRAME_CLASSES, FrameClassifier
 from psfb_hil.drivers.codes import RigState
+from psfb_hil.models.errors import ConfigError
 from psfb_hil.models.jit import kernel, register_warmup
 from psfb_hil.virtual_rig.injection import RigInjector
 
@@ -107,7 +108,13 @@ class RigCoreBase(abc.ABC):
         self._has_nonce = "SessionNonce" in fs["RIG_Status"].signal_index
         en = fs["CTRL_AmpEnable"]
         self._enable_mi = en.mi
-        self._enable_cols = [en.signal_index[f"Enable_{i + 1}"] for i in range(self.n_axes)]
+        try:
+            axes = fs.numbered("CTRL_AmpEnable", "Enable", self.n_axes)
+            self._status_axes = list(zip(fs.numbered("RIG_Status", "Enabled", self.n_axes),
+                                         fs.numbered("RIG_Status", "Clamped", self.n_axes)))
+        except KeyError as exc:
+            raise ConfigError(exc.args[0]) from exc
+        self._enable_cols = [en.signal_index[s] for s in axes]
         self._clear_col = en.signal_index["ClearFault"]
         cs = fs["CTRL_Status"]
         self._ctrl_status_mi, self._ctrl_state_col = cs.mi, cs.signal_index["State"]
@@ -135,9 +142,9 @@ class RigCoreBase(abc.ABC):
         vals = {"State": RIG_STATES[state], "Pacing": int(self.lockstep),
                 "WatchdogTripped": int(self.watchdog_tripped), "AmpFault": int(self.amp_fault),
                 "RxErrors": min(255, self.classifier.errors)}
-        for i in range(self.n_axes):
-            vals[f"Enabled_{i + 1}"] = int(self.enabled[i])
-            vals[f"Clamped_{i + 1}"] = int(self.clamped[i])
+        for i, (en, cl) in enumerate(self._status_axes):
+            vals[en] = int(self.enabled[i])
+            vals[cl] = int(self.clamped[i])
         if self._has_nonce:
             vals["SessionNonce"] = self.session_nonce
         return vals

@@ -14,7 +14,7 @@ from psfb_hil.models.validate import ConfigError
 
 def progress_printer(prefix: str):
     def cb(k, total):
-        print(f"{prefix} t = {k / 1000:.0f} s of {total / 1000:.0f} s" if total >= 1000 else prefix,
+        print(f"{prefix} period {k} of {total}" if total >= 1000 else prefix,
               file=sys.stderr, flush=True)
     return cb
 
@@ -100,3 +100,12 @@ def experiment_options(p, out_required: bool = False) -> None:
     p.add_argument("--bus-json", help=argparse.SUPPRESS)
     p.add_argument("--no-plot", action="store_true",
                    help="write results.npz and summary.json but no PNG plots (headless, slow machines)")
+
+
+def node_options(p, log_help: str, inject_metavar: str, inject_help: str) -> None:
+    """A node's options (`hil rig`, `hil control`): the experiment's, --log, --progress and
+    --inject (fault injection from run time T, as `hil faults` passes it)."""
+    experiment_options(p)
+    p.add_argument("--log", help=log_help)
+    p.add_argument("--progress", action="store_true", help="a line on stderr every 1000 periods")
+    p.add_argument("--inject", action="append", metavar=inject_metavar, help=inject_help)

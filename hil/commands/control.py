@@ -7,21 +7,18 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from psfb_hil.hil.bus import describe, open_bus
-from psfb_hil.hil.commands._options import cpu_s, experiment, experiment_options, node_bus, progress_printer, realtime_setup
+from psfb_hil.hil.commands._options import cpu_s, experiment, node_bus, node_options, progress_printer, realtime_setup
 from psfb_hil.hil.kernels import warm_experiment
 from psfb_hil.hil.orchestrate import ended_text
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("control", help="run the controller node on the configured bus")
-    experiment_options(p)
-    p.add_argument("--log", help="frame log path (default OUT/frames.log); suffix picks the format")
-    p.add_argument("--progress", action="store_true")
+    node_options(p, log_help="frame log path (default OUT/frames.log); suffix picks the format", inject_metavar="KIND@T",
+                 inject_help="fault injection into the law from run time T: law-nan, law-raise (`hil faults`)")
     p.add_argument("--dry-run", action="store_true",
                    help="decode the live sensor frames and run the law, but keep the amplifiers "
                         "disabled and send no command (they go to OUT/would_command.log)")
-    p.add_argument("--inject", action="append", metavar="KIND@T",
-                   help="fault injection into the law from run time T: law-nan, law-raise (`hil faults`)")
     p.set_defaults(func=run, needs_kernels=True)
 
 

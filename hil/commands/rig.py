@@ -10,18 +10,15 @@ from pathlib import Path
 import numpy as np
 
 from psfb_hil.hil.bus import describe, open_bus
-from psfb_hil.hil.commands._options import cpu_s, experiment, experiment_options, node_bus, progress_printer, realtime_setup
+from psfb_hil.hil.commands._options import cpu_s, experiment, node_bus, node_options, progress_printer, realtime_setup
 from psfb_hil.hil.kernels import warm_experiment
 from psfb_hil.hil.orchestrate import ended_text
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("rig", help="run the virtual rig node on the configured bus")
-    experiment_options(p)
-    p.add_argument("--log", help="also log the frames this node sends")
-    p.add_argument("--progress", action="store_true")
-    p.add_argument("--inject", action="append", metavar="KIND@T[:PARAM]",
-                   help="fault injection from run time T (virtual_rig/injection.py; `hil faults`)")
+    node_options(p, log_help="also log the frames this node sends", inject_metavar="KIND@T[:PARAM]",
+                 inject_help="fault injection from run time T (virtual_rig/injection.py; `hil faults`)")
     p.set_defaults(func=run, needs_kernels=True)
 
 
