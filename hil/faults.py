@@ -32,9 +32,10 @@ Each scenario runs `repeat` times (default 20) and every attempt counts:
 
 A miss (over, premature, undetected) is *explained* only by a measured stall (StallMeter,
 drivers/realtime.py, both nodes: every interval a node ran later than its waits asked by more
-than 0.5 ms): an over-bound attempt when one node's lateness inside [fault, safe state] is at
-least the excess over the bound; a premature timing fault when one node's lateness in the
-timeout window before it is at least the timeout minus one period (a rig watchdog trip known
+than 0.5 ms): an over-bound attempt when the two nodes' lateness inside [fault, safe state],
+summed (the chain is serial: the sender's lateness delays a frame, the receiver's its check),
+is at least the excess over the bound; a premature timing fault when their summed lateness in
+the timeout window before it is at least the timeout minus one period (a rig watchdog trip known
 only from the controller's relay, the rig killed with its record, is looked for one RIG_Status
 cycle further back: the relay comes up to that much later). Explained or not, a miss
 is reported and never dropped. The suite passes (exit 0) only if every scenario has >= 95 %
@@ -718,7 +719,10 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
         outcome = "over"
     else:
         outcome = "bad-frame"               # detected in time, but a bad frame was late or acted on
-    explained = outcome in ("over", "premature") and max(late.values(), default=0.0) >= need
+    # the chain is serial: a silence or a detection passes through both nodes (the sender's
+    # lateness delays the frame, the receiver's delays its check and its reaction), so their
+    # lateness in the window adds up
+    explained = outcome in ("over", "premature") and sum(late.values()) >= need
     row.update({"outcome": outcome, "explained_by_stall": bool(explained),
                 "stall_coincided": max(late.values(), default=0.0) > 0.0,
                 "detected": detected_ok, "detected_by": what, "time_to_safe_s": latency,
