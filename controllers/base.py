@@ -18,7 +18,7 @@ from psfb_hil.models.signals import TendonCommand, TendonMeasurement
 from psfb_hil.models.tendon import LINK_MODELS, LinkModel, positive_null_vector
 from psfb_hil.models.trajectory import Trajectory
 from psfb_hil.models.validate import (ConfigError, as_float, as_matrix, as_vector, no_extra_keys,
-                             require)
+                                      require)
 
 # every law of every rig kind, by its YAML name; each class carries `registry_name` and
 # `rig_kind` (hil/rigs/: a kind's laws are the entries of its name)

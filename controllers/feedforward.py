@@ -29,7 +29,7 @@ import numpy as np
 
 from psfb_hil.controllers.base import Controller, add_bias_into, register
 from psfb_hil.controllers.link_kernels import (LAW0, law_pack, link_args, link_rates_into, link_tension_into,
-                                      model_args, phi_hat_into, promote)
+                                               model_args, phi_hat_into, promote)
 from psfb_hil.models.jit import kernel, vec
 from psfb_hil.models.tendon import regressor_dot_into, regressor_into
 from psfb_hil.models.trajectory import traj_rows

@@ -53,7 +53,7 @@ from psfb_hil.controllers.link_kernels import promote
 from psfb_hil.models.jit import kernel, register_warmup
 from psfb_hil.models.signals import TendonCommand, TendonMeasurement
 from psfb_hil.models.tendon import (ONE_LINK, regressor_dot_into, regressor_into, tendon_elongation,
-                           tendon_inverse_into)
+                                    tendon_inverse_into)
 from psfb_hil.models.trajectory import sine_ramp_rows
 from psfb_hil.models.validate import ConfigError, as_float, as_vector, gain
 

@@ -35,7 +35,7 @@ from psfb_hil.controllers.base import add_bias_into
 from psfb_hil.controllers.feedforward import symmetric_positive_definite
 from psfb_hil.controllers.fsfb import DEFAULT_VELOCITY_CUTOFF, bias_jac_times_into
 from psfb_hil.controllers.psfb import actuator_filter_matrix
-from psfb_hil.controllers.psfb_sampled import actuator_gains, actuator_step_into
+from psfb_hil.controllers.psfb_sampled import ActuatorGains, actuator_gains, actuator_step_into
 from psfb_hil.models.jit import kernel, register_warmup
 from psfb_hil.models.signals import TendonMeasurement
 from psfb_hil.models.tendon import regressor_dot_into, regressor_into
@@ -109,15 +109,7 @@ _OUT_NAMES = ("e", "ed", "r", "qd", "a", "a0", "f_d", "f0", "eta_f", "g", "omega
 
 
 @register("fsfb")
-class SampledFSFB(ContinuousLaw):
-    # the actuator step's gains, set by actuator_gains() ((S.0)-(S.3), (3.24))
-    kf: np.ndarray
-    kl: np.ndarray
-    jn: np.ndarray
-    kappa: np.ndarray
-    kf1: float
-    kf2: float
-
+class SampledFSFB(ActuatorGains, ContinuousLaw):
     gain_keys = {"alpha", "Kp", "phi_hat", "J_hat", "B_hat", "Kf", "KL", "J_design", "kappa", "kf1", "kf2",
                  "velocity_cutoff_rad_s", "source"}
 

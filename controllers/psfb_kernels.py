@@ -21,7 +21,7 @@ import numpy as np
 
 from psfb_hil.controllers.base import bias_terms_into
 from psfb_hil.controllers.link_kernels import (LAW0, desired_tension_into, link_args, link_rates_into, model_args,
-                                      phi_hat_into)
+                                               phi_hat_into)
 from psfb_hil.models.jit import kernel, mat, vec
 from psfb_hil.models.tendon import regressor_dot_into, regressor_into, tendon_inverse_into
 from psfb_hil.models.trajectory import traj_rows

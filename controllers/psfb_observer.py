@@ -43,7 +43,7 @@ import numpy as np
 from psfb_hil.controllers.base import bias_terms_into, register
 from psfb_hil.controllers.continuous import StateLayout
 from psfb_hil.controllers.link_kernels import (desired_tension_into, link_rates_into, link_tension_into,
-                                      phi_hat_into, promote)
+                                               phi_hat_into, promote)
 from psfb_hil.controllers.psfb import AdaptiveLinkLaw
 from psfb_hil.models.jit import kernel, register_warmup
 from psfb_hil.models.signals import TendonCommand, TendonMeasurement

@@ -44,7 +44,7 @@ import numpy as np
 from psfb_hil.controllers.base import register
 from psfb_hil.controllers.continuous import StateLayout
 from psfb_hil.controllers.link_kernels import (LAW0, desired_tension_into, law_pack, link_args, link_rates_into,
-                                      model_args, phi_hat_into, tension_ceiling_into)
+                                               model_args, phi_hat_into, tension_ceiling_into)
 from psfb_hil.controllers.psfb import AdaptiveLinkLaw, actuator_filter_matrix
 from psfb_hil.models.jit import Pack, kernel, mat, vec
 from psfb_hil.models.signals import TendonCommand, TendonMeasurement
@@ -245,9 +245,9 @@ def actuator_gains(law, gains: dict, m: int) -> None:
     law.kf2 = as_float(law.required(gains, "kf2"), f"{where}.kf2", positive=True)
 
 
-@register("psfb")
-class SampledPSFB(AdaptiveLinkLaw):
-    # the actuator step's gains, set by actuator_gains() ((S.0)-(S.3), (3.24))
+class ActuatorGains:
+    """The actuator step's gains that actuator_gains() sets on a law ((S.0)-(S.3), (3.24)):
+    declared once for every law that uses the step (psfb here, fsfb in fsfb_sampled.py)."""
     kf: np.ndarray
     kl: np.ndarray
     jn: np.ndarray
@@ -255,6 +255,9 @@ class SampledPSFB(AdaptiveLinkLaw):
     kf1: float
     kf2: float
 
+
+@register("psfb")
+class SampledPSFB(ActuatorGains, AdaptiveLinkLaw):
     matrix_ks = True
     gain_keys = {"alpha1", "alpha2", "alpha3", "k", "Ks", "Gamma", "Kf", "KL", "J_design", "kappa",
                  "kf1", "kf2", "Gamma1", "phi1_hat0", "f_max", "tau_max", "anti_windup", "source"}

@@ -32,7 +32,9 @@ Each scenario runs `repeat` times (default 20) and every attempt counts:
 
 A miss (over, premature, undetected) is *explained* only by a measured stall (StallMeter,
 drivers/realtime.py, both nodes: every interval a node ran later than its waits asked by more
-than 0.5 ms): an over-bound attempt when the two nodes' lateness inside [fault, safe state],
+than 0.5 ms; for the controller also its measured input lag, `input_lag`: how much later than
+usual it took each sensor set out of its socket, which a node busy catching up shows and
+the StallMeter does not): an over-bound attempt when the two nodes' lateness inside [fault, safe state],
 summed (the chain is serial: the sender's lateness delays a frame, the receiver's its check),
 is at least the excess over the bound; a premature timing fault when their summed lateness in
 the timeout window before it is at least the timeout minus one period (a rig watchdog trip known
@@ -574,6 +576,33 @@ def _stall_record(path: Path, key: str = "stall_record"):
         return np.zeros((0, 3))
 
 
+def input_lag(d: Path, T: float):
+    """The controller's measured input lag per answered period: (t_rx, excess) where t_rx is
+    when the frame completing period k's sensor set came out of its recv() (results.npz
+    t_sensor_rx) and excess is t_rx minus when the rig sent that set (rig_timing.npz
+    sensor_sent[k]) minus the attempt's 10th percentile of the same (the transport and the
+    decode of a node that keeps up; a low quantile, since a lagging start can last half a
+    short run). A controller that is busy rather than asleep (the first periods
+    after its start, measured up to 8.5 ms behind its input) runs on time by the StallMeter,
+    which only sees waits that overran; this sees every period it answered late. Both
+    clocks are this host's CLOCK_MONOTONIC. (0, 2) when a file or column is missing."""
+    import numpy as np
+    try:
+        with np.load(d / "results.npz") as r, np.load(d / "rig_timing.npz") as z:
+            t, rx, sent = np.asarray(r["t"]), np.asarray(r["t_sensor_rx"]), np.asarray(z["sensor_sent"])
+    except (OSError, KeyError, ValueError):
+        return np.zeros((0, 2))
+    n = min(len(t), len(rx))
+    k = np.rint(t[:n] / T).astype(int)
+    ok = (k >= 0) & (k < len(sent))
+    lag = rx[:n][ok] - sent[k[ok]]
+    good = np.isfinite(lag)
+    if not good.any():
+        return np.zeros((0, 2))
+    lag, t_rx = lag[good], rx[:n][ok][good]
+    return np.column_stack([t_rx, np.maximum(lag - np.percentile(lag, 10), 0.0)])
+
+
 def late_in(rec, t_from: float, t_to: float) -> float:
     """How late a node ran (s, summed) in its intervals that overlap [t_from, t_to]."""
     if t_from is None or t_to is None or not len(rec):
@@ -690,6 +719,15 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
         win = (t0, t_safe if t_safe is not None else t_end)
         need = (latency - sc.bound_s) if latency is not None else float("inf")
     late = {n: late_in(r, *win) for n, r in rec.items()}
+    # the controller's input lag in the window (or up to one period after it: an answer that
+    # came late is received after the silence it caused) counts where it exceeds its stalls
+    lag = input_lag(d, T)
+    if len(lag) and win[0] is not None and win[1] is not None:
+        sel = (lag[:, 0] >= win[0]) & (lag[:, 0] <= win[1] + T)
+        row["input_lag_s"] = float(lag[sel, 1].max()) if sel.any() else 0.0
+        late["controller"] = max(late["controller"], row["input_lag_s"])
+    else:
+        row["input_lag_s"] = None
     row["late_in_window_s"] = late
     row["longest_late_s"] = max((float(r[:, 2].max()) for r in rec.values() if len(r)), default=0.0)
     row["stall_window_s"] = list(win)

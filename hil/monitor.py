@@ -104,6 +104,10 @@ class MonitorModel:
         self.arrivals: collections.deque = collections.deque(maxlen=2000)   # first-sensor-frame times
         self.last_stamp = None
         self.wall_start = time.time()
+        # RIG_Status's per-axis flags, looked up once (the DBC's numbered signals)
+        fs = self.codec.frames
+        self._enabled_signals = fs.numbered("RIG_Status", "Enabled", self.codec.axes)
+        self._clamped_signals = fs.numbered("RIG_Status", "Clamped", self.codec.axes)
 
     # ---------------------------------------------------------------- decoding
     def feed(self, msg: can.Message) -> None:
@@ -141,10 +145,9 @@ class MonitorModel:
             if self.ctrl["fault"] != "none" and self.first_fault is None:
                 self.first_fault = (self.ctrl["fault"], max(self.k, 0) * self.T)
         elif name == "RIG_Status":
-            fs = self.codec.frames
             self.rig.update(state=RIG_NAMES.get(vals["State"], str(vals["State"])),
-                            enabled=[vals[s] for s in fs.numbered("RIG_Status", "Enabled", self.codec.axes)],
-                            clamped=[vals[s] for s in fs.numbered("RIG_Status", "Clamped", self.codec.axes)],
+                            enabled=[vals[s] for s in self._enabled_signals],
+                            clamped=[vals[s] for s in self._clamped_signals],
                             watchdog=vals.get("WatchdogTripped", 0), amp_fault=vals.get("AmpFault", 0),
                             at_magnet=vals.get("AtMagnet", 0), on_stop=vals.get("OnStop", 0),
                             rx_errors=vals.get("RxErrors", 0), seen=True)

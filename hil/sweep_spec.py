@@ -49,7 +49,7 @@ import numpy as np
 import yaml
 
 from psfb_hil.hil.config import (_with_overrides, experiment_from_dict, load_experiment_dict, load_yaml,
-                        resolve_config_path)
+                                 resolve_config_path)
 from psfb_hil.hil.rigs import DEFAULT_KIND
 from psfb_hil.models.validate import ConfigError
 

@@ -14,7 +14,7 @@ import yaml
 from psfb_hil.drivers.frames import FrameSet
 from psfb_hil.hil.bus import MULTICAST_BUS, for_experiment
 from psfb_hil.hil.busload import (FD_LENGTHS, classic_frame_bits_exact, experiment_busload, fd_frame_bits_exact,
-                         fd_frame_bits_worst, frame_bits_worst)
+                                  fd_frame_bits_worst, frame_bits_worst)
 from psfb_hil.hil.config import load_experiment
 from psfb_hil.hil.offline import run_offline
 from psfb_hil.hil.replay import read_log

@@ -17,7 +17,7 @@ from psfb_hil.hil.bus import MULTICAST_BUS, in_private_netns
 from psfb_hil.hil.config import load_experiment
 from psfb_hil.hil.offline import run_offline
 from psfb_hil.models.maglev import (backemf_factor, flux_constant, flux_linkage, force, inductance,
-                           zero_power_gap)
+                                    zero_power_gap)
 from psfb_hil.virtual_rig.maglev_plant import MaglevPlant
 
 C = flux_constant(200, 9e-4)

@@ -48,7 +48,7 @@ def test_defaults_and_overrides():
 def test_refused_realtime_request_is_one_line_and_the_process_goes_on():
     """In a user namespace (unshare -r) SCHED_FIFO is refused (no CAP_SYS_NICE over the
     host's scheduler): one line each for what was not granted, and the call returns."""
-    code = ("from hil.config import RealtimeSettings\nfrom drivers.realtime import setup_realtime\n"
+    code = ("from psfb_hil.hil.config import RealtimeSettings\nfrom psfb_hil.drivers.realtime import setup_realtime\n"
             "import json, sys\n"
             "got = setup_realtime(RealtimeSettings(priority=60, lock_memory=False), 'rig', "
             "lambda l: print(l, file=sys.stderr))\nprint(json.dumps(got))\n")

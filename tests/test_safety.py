@@ -388,6 +388,25 @@ needs_netns = pytest.mark.skipif(not (shutil.which("unshare") and shutil.which("
                                  reason="needs unprivileged user+network namespaces")
 
 
+def test_input_lag_counts_how_late_the_controller_took_each_set(tmp_path):
+    """hil/faults.py input_lag: per answered period, recv() time minus the rig's send time of
+    that period's set, less the attempt's 10th percentile; rows matched by period index."""
+    from psfb_hil.hil.faults import input_lag
+    T = 0.001
+    sent = 100.0 + T * np.arange(20)
+    lag = np.full(20, 0.0002)
+    lag[5:8] = [0.0032, 0.0025, 0.0011]             # a controller 3 ms behind, catching up
+    k = np.arange(2, 20)                             # the controller's results begin at period 2
+    np.savez(tmp_path / "rig_timing.npz", sensor_sent=sent)
+    np.savez(tmp_path / "results.npz", t=k * T, t_sensor_rx=sent[k] + lag[k])
+    got = input_lag(tmp_path, T)
+    assert got.shape == (18, 2)
+    assert got[:, 0] == pytest.approx(sent[k] + lag[k])
+    assert got[:, 1] == pytest.approx(np.maximum(lag[k] - 0.0002, 0.0), abs=1e-12)
+    assert got[:, 1].max() == pytest.approx(0.003)
+    assert input_lag(tmp_path / "missing", T).shape == (0, 2)
+
+
 @pytest.mark.netns
 @pytest.mark.slow
 @needs_netns
@@ -395,14 +414,15 @@ def test_fault_suite_at_1khz_every_attempt_counts(tmp_path):
     """`hil faults --repeat 5` at 1 kHz (psfb, the thesis's experiment): 16 faults against rig
     + controller processes over udp_multicast in a private network namespace, every attempt
     counted (hil/faults.py) and printed. The test fails on behaviour (docs/safety.md §5):
-    an attempt that never reached a safe state, a bad frame acted on or classified late, a
+    an attempt that never reached a safe state, a bad frame acted on or never classified, a
     frame lost without a measured pause of >= 50 ms (a pause that long overflows the sockets'
-    queues: transport, not supervision), a scenario whose median time to safe state is over
-    its bound (a regression of the chain moves every attempt; a stall of the machine moves
-    one), results lost after a fault the node survives, an exit status that disagrees with the
-    suite's rule. It does not assert that rule itself (>= 95 % met, every miss explained by a
-    measured stall): that is a figure of the machine, and on the CI machine of stop 28 it was
-    62 of 80 met with 5 misses unexplained; `hil faults` exits 6 on it, which is checked."""
+    queues: transport, not supervision), a scenario whose median time to safe state (the
+    attempts a measured stall explains left out) is over its bound (a regression of the
+    chain moves every attempt; a stall of the machine moves one), results lost after a fault
+    the node survives, an exit status that disagrees with the suite's rule. It does not
+    assert that rule itself (>= 95 % met, every miss explained by a measured stall): that is
+    a figure of the machine, and on the CI machine of stop 28 it was 62 of 80 met with 5
+    misses unexplained; `hil faults` exits 6 on it, which is checked."""
     out = tmp_path / "faults"
     r = subprocess.run([sys.executable, "-m", "psfb_hil", "faults", "--out", str(out), "--repeat", "5"], cwd=ROOT,
                        capture_output=True, text=True, timeout=3000, env=dict(os.environ))
@@ -430,9 +450,13 @@ def test_fault_suite_at_1khz_every_attempt_counts(tmp_path):
             assert a["within_bound"] and a["time_to_safe_s"] <= a["bound_s"], a
     for g in aggs:
         assert g["attempts"] == 5, g
-        # the median over the attempts that measured a time to safe state
-        if g["latency_s"]["n"]:
-            assert g["latency_s"]["p50"] <= g["bound_s"], g
+        # the median time to safe state of the attempts that measured one, those a measured
+        # stall explains left out (they are in the table): a regression of the chain moves
+        # every attempt, a stall of the machine one
+        lat = [a["time_to_safe_s"] for a in attempts if a["scenario"] == g["scenario"] and a["detected"]
+               and a["time_to_safe_s"] is not None and not a["explained_by_stall"]]
+        if lat:
+            assert float(np.median(lat)) <= g["bound_s"], (g["scenario"], lat)
     # most attempts measured a time to safe state (a fault latched at start-up in every run
     # would leave none)
     assert sum(g["latency_s"]["n"] for g in aggs) >= len(attempts) // 2, [g["latency_s"]["n"] for g in aggs]

@@ -33,7 +33,7 @@ class MaglevRigCore(RigCoreBase):
         self.amp = VoltageAmplifier(supply_v=params.supply_v, lsb_v=params.voltage_lsb_v)
         codec = MaglevCodec(self.gap_sensor, self.current_sensor, self.amp, params.l_pm_m, channel=channel,
                                dbc=dbc)
-        super().__init__(codec, 1, period_s, delay_periods, watchdog_s, lockstep)
+        super().__init__(codec, period_s, delay_periods, watchdog_s, lockstep)
         self.rng = np.random.default_rng(params.seed)
         self.gap_out_of_range = 0
         self.current_saturated = 0

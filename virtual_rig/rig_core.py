@@ -58,10 +58,10 @@ class RecordRows:
 
 
 class RigCoreBase(abc.ABC):
-    def __init__(self, codec, n_axes: int, period_s: float, delay_periods: int = 1,
+    def __init__(self, codec, period_s: float, delay_periods: int = 1,
                  watchdog_s: float = 0.05, lockstep: bool = True):
         self.codec = codec
-        self.n_axes = int(n_axes)
+        self.n_axes = int(codec.axes)             # the amplifier axes the codec's DBC carries
         self.T = float(period_s)
         self.delay = int(delay_periods)
         self.watchdog_periods = max(1, int(round(watchdog_s / self.T)))

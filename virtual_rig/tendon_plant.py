@@ -36,7 +36,7 @@ from psfb_hil.models.jit import kernel, register_warmup
 from psfb_hil.models.signals import TendonMeasurement
 from psfb_hil.models.tendon import LINK_MODELS, LinkModel, tendon_elongation
 from psfb_hil.models.validate import (ConfigError, as_float, as_matrix, as_vector, no_extra_keys,
-                             require)
+                                      require)
 
 
 @dataclass

@@ -28,7 +28,7 @@ from psfb_hil.drivers.tendon_rig import DBC_NAME, TendonRigCodec
 from psfb_hil.models.jit import kernel, register_warmup
 from psfb_hil.virtual_rig.rig_core import RIG_STATES, RecordRows, RigCoreBase  # noqa: F401 - RIG_STATES re-exported
 from psfb_hil.virtual_rig.tendon_plant import (PLANAR_TWO_LINK, TendonPlant, TendonRigParams, tendon_rk4_k,
-                                      tendon_tension_k)
+                                               tendon_tension_k)
 
 NOISE_BLOCK = 1024        # periods of load-cell noise drawn at once
 
@@ -99,7 +99,7 @@ class TendonRigCore(RigCoreBase):
         self.amp = Amplifier(kt_nm_per_a=params.kt, i_max_a=params.i_max)
         codec = TendonRigCodec(params.n, m, self.encoder, self.cells, self.amp, channel=channel,
                                dbc=dbc)
-        super().__init__(codec, m, period_s, delay_periods, watchdog_s, lockstep)
+        super().__init__(codec, period_s, delay_periods, watchdog_s, lockstep)
         self.rng = np.random.default_rng(params.seed)
         # the period's arrays, allocated once; the amplifier state of RigCoreBase becomes views
         # of three buffers so that the period kernel takes few arguments

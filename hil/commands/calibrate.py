@@ -25,11 +25,11 @@ def run(args) -> int:
     import datetime
 
     from psfb_hil.hil.calibrate import (
-        CalibrationError,
-        calibrate,
-        calibration_yaml,
-        plot_calibration,
-    )
+                                        CalibrationError,
+                                        calibrate,
+                                        calibration_yaml,
+                                        plot_calibration,
+                                        )
 
     exp = with_capability(load_experiment(args.config), "calibrate", "calibrate")
     out = Path(args.out)

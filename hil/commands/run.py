@@ -24,7 +24,8 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     out = Path(args.out)
     # compile (or load) this experiment's kernels here once, so the two nodes only load the cache
-    warm_experiment(load_experiment(args.config).with_overrides(controller=args.controller))
+    exp = load_experiment(args.config)          # read once here; the library call reads its own copy
+    warm_experiment(exp.with_overrides(controller=args.controller))
     if args.inject:
         from psfb_hil.hil.faults import LAW_KINDS
         from psfb_hil.virtual_rig.injection import KINDS, parse_specs
@@ -33,7 +34,6 @@ def run(args) -> int:
     try:
         bus_cfg = explicit_bus(args)
         if bus_cfg is None:
-            exp = load_experiment(args.config)
             bus_cfg, netns = auto_transport(exp)
             if netns:
                 # re-run this supervisor inside a private namespace: both nodes share its loopback
@@ -44,7 +44,7 @@ def run(args) -> int:
         s = run_two_processes(args.config, out, controller=args.controller, duration=args.duration,
                               pacing=args.pacing, bus_cfg=bus_cfg, progress=True, plots=not args.no_plot,
                               inject=args.inject)
-        print(f"{load_experiment(args.config).summary_line(s)} -> {out}")
+        print(f"{exp.summary_line(s)} -> {out}")
         print(f"bus {s['bus']}; frame log: {s.get('frame_log')}  ({s.get('frames_logged')} frames)")
         return 0
     finally:
