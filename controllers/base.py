@@ -249,6 +249,16 @@ class Controller(abc.ABC):
     def step(self, t: float, meas: TendonMeasurement) -> TendonCommand:
         """The sampled law: one period's command from the period's measurement."""
 
+    def prepare(self) -> None:
+        """Build what the period needs and no measurement decides (a law's packed kernel
+        arguments, `_kernel_args`), before the first period: the controller core calls it
+        when it is built, so that a node's first period costs what the others do
+        (benchmarks/first_period.py). A law whose gains change after this must build them
+        again (set `_kargs = None`), as before its first period."""
+        build = getattr(self, "_kernel_args", None)
+        if callable(build):
+            build()
+
     def state(self) -> dict[str, np.ndarray]:
         return {}
 
