@@ -691,8 +691,13 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
     t_ref_wall = t_action_wall if (t_action_wall is not None and t_ref == t_start) else wall_of(t_ref)
     lost = checked = None
     if t_ref_wall is not None:
-        lost, checked = frames_lost(d / "rig_frames.log", d / "frames.log", t_ref_wall,
-                                    prof.flush_s + 0.02 if sc.action == "kill-controller" else 0.0)
+        # what the receiver could not have logged: a SIGKILLed controller's last flush
+        # interval; a SIGTERMed one stops reading at the signal, so the frames sent in the
+        # last period and receive wait (<= 1 ms) before it may still be in its socket, unread
+        # (measured in CI on 2026-12-22: the last two frames of a sensor set, sent 0.2-0.3 ms
+        # before the signal, counted as lost)
+        margin = {"kill-controller": prof.flush_s + 0.02, "term-controller": prof.T + 0.001}.get(sc.action, 0.0)
+        lost, checked = frames_lost(d / "rig_frames.log", d / "frames.log", t_ref_wall, margin)
     if (not detected and not row["premature"] and sc.expect and sup.get("fault") in ("sensor_timeout", "rig_watchdog")
             and sup.get("fault") not in sc.expect):
         row["premature"] = f"controller {sup.get('fault')} instead of {'/'.join(sc.expect)} ({sup.get('reason')})"
