@@ -694,7 +694,7 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
         # what the receiver could not have logged: a SIGKILLed controller's last flush
         # interval; a SIGTERMed one stops reading at the signal, so the frames sent in the
         # last period and receive wait (<= 1 ms) before it may still be in its socket, unread
-        # (measured in CI on 2026-12-22: the last two frames of a sensor set, sent 0.2-0.3 ms
+        # (measured in CI on 2026-12-22: the last two frames of a sensor set, sent about 0.3 ms
         # before the signal, counted as lost)
         margin = {"kill-controller": prof.flush_s + 0.02, "term-controller": prof.T + 0.001}.get(sc.action, 0.0)
         lost, checked = frames_lost(d / "rig_frames.log", d / "frames.log", t_ref_wall, margin)
