@@ -301,24 +301,44 @@ def _frames(path: Path, tx: bool | None):
     return out
 
 
-def frames_lost(sender_log: Path, receiver_log: Path, t_ref_wall: float, margin_s: float = 0.0) -> tuple[int, int]:
+def frames_lost(sender_log: Path, receiver_log: Path, t_ref_wall: float, margin_s: float = 0.0,
+                where: dict | None = None) -> tuple[int, int]:
     """(missing, checked): frames `sender_log` records as sent (T) from the receiver's first
-    logged frame up to t_ref - margin that are missing from `receiver_log`."""
+    logged frame up to t_ref - margin that are missing from `receiver_log`. `where` (a dict)
+    gets where the missing frames lie: their ids, the first and the last one's send time
+    relative to the window's end (s, negative: before it) and to the receiver's first frame."""
     got = _frames(receiver_log, None)
     sent_all = _frames(sender_log, True)
     if not got:
         return len(sent_all), len(sent_all)
     first = got[0][0]                  # frames sent before the receiver listened are not lost
-    sent = [f for f in sent_all if first <= f[0] < t_ref_wall - margin_s]
+    end = t_ref_wall - margin_s
+    sent = [f for f in sent_all if first <= f[0] < end]
     have = {(i, d) for _, i, d in got}
-    missing = sum((i, d) not in have for _, i, d in sent)
-    return missing, len(sent)
+    gone = [(t, i) for t, i, d in sent if (i, d) not in have]
+    if where is not None and gone:
+        where.update({"ids": sorted({f"0x{i:X}" for _, i in gone}),
+                      "first_before_end_s": gone[0][0] - end, "last_before_end_s": gone[-1][0] - end,
+                      "first_after_receiver_start_s": gone[0][0] - first})
+    return len(gone), len(sent)
 
 
 def _spawn(args, log_path: Path):
     f = open(log_path, "w")
     return subprocess.Popen([sys.executable, "-m", "psfb_hil", *args], stdin=subprocess.DEVNULL, stdout=f,
                             stderr=subprocess.STDOUT), f
+
+
+def udp_counters() -> dict[str, int]:
+    """The network namespace's UDP counters (/proc/net/snmp, `Udp:`): InErrors and
+    RcvbufErrors count the datagrams the operating system dropped because a socket's receive queue was
+    full (a reader that did not read in time), as the frames lost of an attempt can only be
+    explained by its count. {} where the file cannot be read."""
+    try:
+        lines = [ln.split() for ln in Path("/proc/net/snmp").read_text().splitlines() if ln.startswith("Udp:")]
+        return {k: int(v) for k, v in zip(lines[0][1:], lines[1][1:])}
+    except (OSError, IndexError, ValueError):
+        return {}
 
 
 def quiesce_disks() -> float:
@@ -354,6 +374,7 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
         shutil.rmtree(d)
     d.mkdir(parents=True)
     sync_s = quiesce_disks()
+    udp_before = udp_counters()
     common = ["--config", prof.config, "--controller", prof.law, "--bus-json", json.dumps(bus_cfg)]
     if sc.security:
         # refusal does not depend on the pacing, and lock-step has no sensor timeout for a
@@ -422,6 +443,9 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
                 p.kill()
                 p.wait()
         t_end = time.monotonic()
+        # wall clock minus monotonic clock, now: the logs' wall times are compared with the
+        # nodes' monotonic ones with the offset of the run (a re-evaluation later has another)
+        wall_minus_mono = time.time() - time.monotonic()
     finally:
         fc.close()
         fr.close()
@@ -433,9 +457,14 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
     if sc.security:
         row = evaluate_security(sc, d, prof, ctrl.returncode, rig.returncode)
     else:
-        row = evaluate(sc, d, prof, t_action, t_action_wall, t_end, ctrl.returncode, rig.returncode)
-    row["harness"] = {"t_action_monotonic": t_action, "t_action_wall": t_action_wall, "t_end_monotonic": t_end}
+        row = evaluate(sc, d, prof, t_action, t_action_wall, t_end, ctrl.returncode, rig.returncode,
+                       wall_minus_mono)
+    row["harness"] = {"t_action_monotonic": t_action, "t_action_wall": t_action_wall, "t_end_monotonic": t_end,
+                      "wall_minus_monotonic_s": wall_minus_mono}
     row["sync_before_s"] = sync_s
+    udp_after = udp_counters()
+    row["udp_drops"] = {k: udp_after[k] - udp_before[k] for k in ("InErrors", "RcvbufErrors")
+                        if k in udp_after and k in udp_before} or None
     if ended_early and row.get("outcome") == "premature" and row.get("explained_by_stall"):
         # a node latched a timeout inside a measured stall before the run was in its stride:
         # a premature attempt like any other, explained the same way
@@ -587,19 +616,20 @@ def input_lag(d: Path, T: float):
     which only sees waits that overran; this sees every period it answered late. Both
     clocks are this host's CLOCK_MONOTONIC. (0, 2) when a file or column is missing."""
     import numpy as np
+    from psfb_hil.hil.timing import merge
     try:
         with np.load(d / "results.npz") as r, np.load(d / "rig_timing.npz") as z:
-            t, rx, sent = np.asarray(r["t"]), np.asarray(r["t_sensor_rx"]), np.asarray(z["sensor_sent"])
+            ctrl = {k: np.asarray(r[k]) for k in ("t", "t_sensor_rx", "t_command_tx")}
+            rig = {k: np.asarray(z[k]) for k in ("deadline", "start", "sensor_sent", "command_recv")}
     except (OSError, KeyError, ValueError):
         return np.zeros((0, 2))
-    n = min(len(t), len(rx))
-    k = np.rint(t[:n] / T).astype(int)
-    ok = (k >= 0) & (k < len(sent))
-    lag = rx[:n][ok] - sent[k[ok]]
+    # rig send -> controller recv of each period's set, the series of hil/timing.py (NaN where
+    # the controller did not answer the period)
+    lag = merge(rig, ctrl, T, skip_s=0.0)["series"]["sensor_transport"]
     good = np.isfinite(lag)
     if not good.any():
         return np.zeros((0, 2))
-    lag, t_rx = lag[good], rx[:n][ok][good]
+    lag, t_rx = lag[good], (lag + rig["sensor_sent"])[good]
     return np.column_stack([t_rx, np.maximum(lag - np.percentile(lag, 10), 0.0)])
 
 
@@ -639,7 +669,8 @@ def _acted_on(sc: Scenario, d: Path, prof: Profile, t_run_s: float | None) -> in
         return None
 
 
-def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_end, ctrl_rc, rig_rc) -> dict:
+def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_end, ctrl_rc, rig_rc,
+             wall_minus_mono: float | None = None) -> dict:
     T = prof.T
     rig = _read_json(d / "rig.json") or {}
     ctl = _read_json(d / "summary.json") or {}
@@ -675,8 +706,10 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
                     if x is not None and t0 is not None and x >= t0]
             t_safe = min(offs) if (offs and sc.action is None) else t_fault
     latency = (t_safe - t0) if (t_safe is not None and t0 is not None) else None
+    offset = wall_minus_mono if wall_minus_mono is not None else time.time() - time.monotonic()
+
     def wall_of(t):
-        return (None if t is None else time.time() - (time.monotonic() - t))
+        return None if t is None else t + offset
     # frames lost: the rig's frames up to the fault (or the injection's start) missing from the
     # controller's log; a SIGKILLed controller's log lacks its last flush interval, which is
     # then left out of the window (the rig logs what it sends only: the other direction is
@@ -690,6 +723,7 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
     # (the run's end if it ended first)
     t_ref_wall = t_action_wall if (t_action_wall is not None and t_ref == t_start) else wall_of(t_ref)
     lost = checked = None
+    lost_where: dict = {}
     if t_ref_wall is not None:
         # what the receiver could not have logged: a SIGKILLed controller's last flush
         # interval; a SIGTERMed one stops reading at the signal, so the frames sent in the
@@ -697,7 +731,7 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
         # (measured in CI on 2026-12-22: the last two frames of a sensor set, sent about 0.3 ms
         # before the signal, counted as lost)
         margin = {"kill-controller": prof.flush_s + 0.02, "term-controller": prof.T + 0.001}.get(sc.action, 0.0)
-        lost, checked = frames_lost(d / "rig_frames.log", d / "frames.log", t_ref_wall, margin)
+        lost, checked = frames_lost(d / "rig_frames.log", d / "frames.log", t_ref_wall, margin, lost_where)
     if (not detected and not row["premature"] and sc.expect and sup.get("fault") in ("sensor_timeout", "rig_watchdog")
             and sup.get("fault") not in sc.expect):
         row["premature"] = f"controller {sup.get('fault')} instead of {'/'.join(sc.expect)} ({sup.get('reason')})"
@@ -770,6 +804,7 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
                 "stall_coincided": max(late.values(), default=0.0) > 0.0,
                 "detected": detected_ok, "detected_by": what, "time_to_safe_s": latency,
                 "within_bound": bool(within), "frames_lost": lost, "frames_checked": checked,
+                "frames_lost_where": lost_where or None,
                 "controller_ended": ctl.get("ended", "killed (no summary)" if ctrl_rc == -9 else "no summary"),
                 "rig_ended": rig.get("ended", "killed (no rig.json)" if rig_rc == -9 else "no rig.json"),
                 "files": {"summary.json": (d / "summary.json").exists(), "results.npz": (d / "results.npz").exists(),
@@ -860,6 +895,12 @@ def run_suite(out: Path, names: list[str] | None, bus_cfg: dict, progress=print,
                 f" ({'explained by a stall' if row['explained_by_stall'] else 'UNEXPLAINED'}: "
                 f"{row['premature'] or row['detected_by']}; late rig {row['late_in_window_s']['rig'] * 1e3:.1f} ms, "
                 f"controller {row['late_in_window_s']['controller'] * 1e3:.1f} ms)")
+            w = row.get("frames_lost_where")
+            if w:
+                note += (f" (lost {'/'.join(w['ids'])}, sent {w['first_before_end_s'] * 1e3:.1f} to "
+                         f"{w['last_before_end_s'] * 1e3:.1f} ms before the window's end, the first "
+                         f"{w['first_after_receiver_start_s'] * 1e3:.1f} ms after the controller's first frame; "
+                         f"UDP drops (/proc/net/snmp) {row.get('udp_drops')})")
             progress(f"[faults] {sc.name} {i}/{repeat}: {row['outcome']}, {lat}, lost {row['frames_lost']}{note}")
         rows += attempts
         aggs.append(aggregate(sc, attempts))
@@ -892,8 +933,8 @@ def reevaluate(out: Path, progress=print) -> tuple[list[dict], list[dict]]:
             row = evaluate_security(sc, d, prof, old["controller_exit"], old["rig_exit"])
         else:
             row = evaluate(sc, d, prof, h.get("t_action_monotonic"), h.get("t_action_wall"), h.get("t_end_monotonic"),
-                           old["controller_exit"], old["rig_exit"])
-        row.update({k: old[k] for k in ("attempt", "sync_before_s") if k in old})
+                           old["controller_exit"], old["rig_exit"], h.get("wall_minus_monotonic_s"))
+        row.update({k: old[k] for k in ("attempt", "sync_before_s", "udp_drops") if k in old})
         if h:
             row["harness"] = h
         if row["outcome"] != old["outcome"]:

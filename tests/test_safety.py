@@ -397,8 +397,10 @@ def test_input_lag_counts_how_late_the_controller_took_each_set(tmp_path):
     lag = np.full(20, 0.0002)
     lag[5:8] = [0.0032, 0.0025, 0.0011]             # a controller 3 ms behind, catching up
     k = np.arange(2, 20)                             # the controller's results begin at period 2
-    np.savez(tmp_path / "rig_timing.npz", sensor_sent=sent)
-    np.savez(tmp_path / "results.npz", t=k * T, t_sensor_rx=sent[k] + lag[k])
+    # the columns the nodes write (virtual_rig/node.py RigTiming.arrays, control_core.py)
+    np.savez(tmp_path / "rig_timing.npz", sensor_sent=sent, deadline=sent - 1e-5, start=sent - 5e-6,
+             command_recv=sent + 0.0008)
+    np.savez(tmp_path / "results.npz", t=k * T, t_sensor_rx=sent[k] + lag[k], t_command_tx=sent[k] + lag[k] + 7e-5)
     got = input_lag(tmp_path, T)
     assert got.shape == (18, 2)
     assert got[:, 0] == pytest.approx(sent[k] + lag[k])
