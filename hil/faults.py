@@ -769,6 +769,9 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
         row["input_lag_s"] = None
     row["late_in_window_s"] = late
     row["longest_late_s"] = max((float(r[:, 2].max()) for r in rec.values() if len(r)), default=0.0)
+    # how far the controller fell behind its input at worst in the run (a node busy rather
+    # than asleep, e.g. a write blocked on the disk, is late by this but not by its StallMeter)
+    row["longest_input_lag_s"] = float(lag[:, 1].max()) if len(lag) else None
     row["stall_window_s"] = list(win)
     bad = {}
     if sc.bad_frame:
@@ -810,6 +813,16 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
                 "files": {"summary.json": (d / "summary.json").exists(), "results.npz": (d / "results.npz").exists(),
                           "rig.json": (d / "rig.json").exists(), "frames.log": (d / "frames.log").exists()}})
     return row
+
+
+def loss_explained(row: dict) -> bool:
+    """Frames an attempt lost are the transport's, not the nodes' code, only where it is
+    measured: the namespace's UDP counters show at least as many datagrams dropped on a full
+    receive queue in the attempt (a reader that did not read for the queue's length: 256
+    datagrams, ~75 ms of the controller's traffic at 1 kHz). They still count as lost
+    (scenario_ok) either way."""
+    lost = row.get("frames_lost") or 0
+    return lost == 0 or ((row.get("udp_drops") or {}).get("RcvbufErrors") or 0) >= lost
 
 
 def _pct(xs, q):
@@ -900,7 +913,9 @@ def run_suite(out: Path, names: list[str] | None, bus_cfg: dict, progress=print,
                 note += (f" (lost {'/'.join(w['ids'])}, sent {w['first_before_end_s'] * 1e3:.1f} to "
                          f"{w['last_before_end_s'] * 1e3:.1f} ms before the window's end, the first "
                          f"{w['first_after_receiver_start_s'] * 1e3:.1f} ms after the controller's first frame; "
-                         f"UDP drops (/proc/net/snmp) {row.get('udp_drops')})")
+                         f"UDP drops (/proc/net/snmp) {row.get('udp_drops')}, controller input lag up to "
+                         f"{(row.get('longest_input_lag_s') or 0.0) * 1e3:.1f} ms: "
+                         f"{'explained' if loss_explained(row) else 'UNEXPLAINED'})")
             progress(f"[faults] {sc.name} {i}/{repeat}: {row['outcome']}, {lat}, lost {row['frames_lost']}{note}")
         rows += attempts
         aggs.append(aggregate(sc, attempts))

@@ -222,7 +222,8 @@ def test_rig_watchdog_leaves_out_the_rigs_own_stall():
 def test_rig_applies_an_answer_one_period_late_and_drops_older_ones():
     """Real-time order: the answer to period k-1's sensors arriving in period k is the newest
     command and is applied from the next boundary (counted late_command, the period still
-    missed); an answer two periods old is stale and never applied."""
+    missed); an answer two periods old is stale and never applied, nor does it restart the
+    command watchdog."""
     exp = load_experiment("tendon-2link-4motor")
     rig, ctrl = exp.make_rig_core(), exp.make_controller_core()
     t = [10.0]
@@ -259,6 +260,20 @@ def test_rig_applies_an_answer_one_period_late_and_drops_older_ones():
     for r in old:
         assert not rig.handle(r)
     assert rig.counts["stale_command"] == 1 and np.array_equal(rig.latest, late_codes)
+    # a controller that only ever answers two periods late is alive but not in control: its
+    # stale answers do not restart the command watchdog, which trips after watchdog_s
+    t_valid = rig.last_command_t
+    while t[0] - t_valid <= rig.watchdog_s + 0.002:
+        assert not rig.watchdog_due() or t[0] - t_valid > rig.watchdog_s
+        old = answers()
+        boundary()
+        boundary()
+        for r in old:
+            assert not rig.handle(r)
+    assert rig.last_command_t == t_valid and rig.counts["stale_command"] > 2
+    assert rig.watchdog_due()
+    rig.check_watchdog()
+    assert rig.watchdog_tripped
 
 
 def test_slack_needs_its_duration_and_high_tension_trips_at_once():
@@ -410,6 +425,34 @@ def test_input_lag_counts_how_late_the_controller_took_each_set(tmp_path):
 
 
 @pytest.mark.netns
+@needs_netns
+def test_udp_counters_count_what_a_full_receive_queue_drops():
+    """hil/faults.py udp_counters, the measurement loss_explained rests on: in a private
+    namespace, 2000 datagrams to a socket nobody reads; the queue keeps some, and the
+    namespace's RcvbufErrors grows by exactly the rest."""
+    from psfb_hil.hil.bus import in_private_netns
+    code = ("import socket, json; from psfb_hil.hil.faults import udp_counters\n"
+            "r = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); r.bind(('127.0.0.1', 0)); r.setblocking(False)\n"
+            "s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); b = udp_counters()\n"
+            "[s.sendto(b'x' * 60, r.getsockname()) for _ in range(2000)]\n"
+            "n = 0\n"
+            "while True:\n"
+            "    try: r.recv(4096); n += 1\n"
+            "    except BlockingIOError: break\n"
+            "a = udp_counters(); print(json.dumps([n, a['RcvbufErrors'] - b['RcvbufErrors']]))\n")
+    r = subprocess.run(in_private_netns([sys.executable, "-c", code]), cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    kept, dropped = json.loads(r.stdout.strip().splitlines()[-1])
+    assert 0 < kept < 2000 and kept + dropped == 2000, (kept, dropped)
+    from psfb_hil.hil.faults import loss_explained
+    assert loss_explained({"frames_lost": 0, "udp_drops": None})
+    assert loss_explained({"frames_lost": 3, "udp_drops": {"RcvbufErrors": 3}})
+    assert not loss_explained({"frames_lost": 3, "udp_drops": {"RcvbufErrors": 2}})
+    assert not loss_explained({"frames_lost": 3, "udp_drops": None})
+
+
+@pytest.mark.netns
 @pytest.mark.slow
 @needs_netns
 def test_fault_suite_at_1khz_every_attempt_counts(tmp_path):
@@ -417,8 +460,8 @@ def test_fault_suite_at_1khz_every_attempt_counts(tmp_path):
     + controller processes over udp_multicast in a private network namespace, every attempt
     counted (hil/faults.py) and printed. The test fails on behaviour (docs/safety.md §5):
     an attempt that never reached a safe state, a bad frame acted on or never classified, a
-    frame lost without a measured pause of >= 50 ms (a pause that long overflows the sockets'
-    queues: transport, not supervision), a scenario whose median time to safe state (the
+    frame lost that the namespace's UDP counters do not count as dropped on a full receive
+    queue (loss_explained), a scenario whose median time to safe state (the
     attempts a measured stall explains left out) is over its bound (a regression of the
     chain moves every attempt; a stall of the machine moves one), results lost after a fault
     the node survives, an exit status that disagrees with the suite's rule. It does not
@@ -432,6 +475,7 @@ def test_fault_suite_at_1khz_every_attempt_counts(tmp_path):
     print(r.stderr)          # one line per attempt: outcome, time to safe state, lateness if missed
     report = json.loads((out / "faults.json").read_text())
     aggs, attempts = report["scenarios"], report["attempts"]
+    from psfb_hil.hil.faults import loss_explained
     assert report["profile"]["T"] == 0.001 and report["profile"]["law"] == "psfb"
     assert len(aggs) == 16 and len(attempts) == 16 * 5
     # every attempt ended in a safe state: the injected fault, or one latched before it
@@ -441,8 +485,10 @@ def test_fault_suite_at_1khz_every_attempt_counts(tmp_path):
     for a in attempts:
         # a premature attempt is checked up to its own latch, which can come a few periods in
         assert a["frames_checked"] > 50 or a["outcome"] == "premature", (a["scenario"], a["attempt"])
-        assert a["frames_lost"] == 0 or a["longest_late_s"] >= 0.05, (a["scenario"], a["attempt"], a["frames_lost"],
-                                                                       a["longest_late_s"])
+        # a frame lost only where the OS counted it dropped on a full receive queue
+        # (loss_explained); printed with where it lay
+        assert loss_explained(a), (a["scenario"], a["attempt"], a["frames_lost"], a["longest_late_s"],
+                                   a["udp_drops"], a["frames_lost_where"], a["longest_input_lag_s"])
         if a["bad_frame"] and a["outcome"] != "premature":
             # never acted on (behaviour); classified in the period it arrived (timing: a
             # late classification is a miss of its own, outcome bad-frame, counted above)

@@ -206,11 +206,9 @@ class RigCoreBase(abc.ABC):
         if self._cmd_mask != self._cmd_full:
             return False
         self._cmd_mask, self._cmd_counter = 0, None
-        if self.clock is not None:
-            self.last_command_t = self.clock()
-            self._last_command_mark = self.stall.mark()
         if counter != (self.k & 0xF):
             if self.clock is not None and counter == ((self.k - 1) & 0xF) and not self.got_command:
+                self._command_seen()
                 # real time: the answer to the previous period's sensors, come after its
                 # boundary. It is still the newest command there is: applied from the next
                 # boundary (delay 2 for that period) unless this period's own answer comes
@@ -220,11 +218,21 @@ class RigCoreBase(abc.ABC):
                 gather_codes(self.classifier.last_values, self._cmd_rows, self._cmd_cols, self.latest)
                 self.counts["late_command"] += 1
                 return False
+            # two or more periods old: never applied, and it does not restart the command
+            # watchdog (a controller only ever that late is alive but not in control)
             self.counts["stale_command"] += 1
             return False
+        self._command_seen()
         gather_codes(self.classifier.last_values, self._cmd_rows, self._cmd_cols, self.latest)
         self.got_command = True
         return True
+
+    def _command_seen(self) -> None:
+        """A command set that is applied (this period's, or the previous one's come late)
+        restarts the command watchdog (real time)."""
+        if self.clock is not None:
+            self.last_command_t = self.clock()
+            self._last_command_mark = self.stall.mark()
 
     @property
     def output_on(self) -> np.ndarray:
