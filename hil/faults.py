@@ -330,15 +330,64 @@ def _spawn(args, log_path: Path):
 
 
 def udp_counters() -> dict[str, int]:
-    """The network namespace's UDP counters (/proc/net/snmp, `Udp:`): InErrors and
-    RcvbufErrors count the datagrams the operating system dropped because a socket's receive queue was
-    full (a reader that did not read in time), as the frames lost of an attempt can only be
-    explained by its count. {} where the file cannot be read."""
+    """The network namespace's UDP counters (/proc/net/snmp, `Udp:`): RcvbufErrors counts the
+    datagrams the operating system dropped because a socket's receive queue was full (a
+    reader that did not read in time). {} where the file cannot be read."""
     try:
         lines = [ln.split() for ln in Path("/proc/net/snmp").read_text().splitlines() if ln.startswith("Udp:")]
         return {k: int(v) for k, v in zip(lines[0][1:], lines[1][1:])}
     except (OSError, IndexError, ValueError):
         return {}
+
+
+class UdpDropSampler:
+    """RcvbufErrors of the namespace sampled every `every_s` in a thread while an attempt
+    runs, kept where it changed: [(monotonic time, count), ...]. The count is the
+    namespace's, any socket's: a SIGKILLed controller's socket keeps receiving (and, once
+    full, dropping) until its process is torn down (measured 2026-12-24 under one busy
+    core: drops from 83 to 114 ms after the signal, 20-85 of them, in 7 of 8 kill-controller
+    attempts), and a node writing its files at its end does not read either. So an attempt's
+    drops are only taken up to the end of its frame-loss window (drops_until)."""
+
+    def __init__(self, every_s: float = 0.005):
+        import threading
+        self.every_s = every_s
+        self.samples: list[tuple[float, int]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        last = None
+        while True:
+            n = udp_counters().get("RcvbufErrors")
+            t = time.monotonic()
+            if n is not None and n != last:
+                self.samples.append((t, n))
+                last = n
+            if self._stop.wait(self.every_s):
+                break
+        if last is not None:
+            self.samples.append((time.monotonic(), last))
+
+    def __enter__(self) -> "UdpDropSampler":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def drops_until(samples: list, t_end: float | None, slack_s: float = 0.005) -> int | None:
+    """Datagrams dropped on a full receive queue from the first sample up to t_end + one
+    sampling interval (a drop happens as the datagram arrives, i.e. when it is sent; the
+    sample after t_end holds it). None without samples."""
+    if not samples:
+        return None
+    if t_end is None:
+        return samples[-1][1] - samples[0][1]
+    upto = [n for t, n in samples if t <= t_end + slack_s]
+    return (upto[-1] if upto else samples[0][1]) - samples[0][1]
 
 
 def quiesce_disks() -> float:
@@ -374,7 +423,7 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
         shutil.rmtree(d)
     d.mkdir(parents=True)
     sync_s = quiesce_disks()
-    udp_before = udp_counters()
+    udp = UdpDropSampler().__enter__()
     common = ["--config", prof.config, "--controller", prof.law, "--bus-json", json.dumps(bus_cfg)]
     if sc.security:
         # refusal does not depend on the pacing, and lock-step has no sensor timeout for a
@@ -447,6 +496,8 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
         # nodes' monotonic ones with the offset of the run (a re-evaluation later has another)
         wall_minus_mono = time.time() - time.monotonic()
     finally:
+        udp.__exit__()
+        (d / "udp_drops.json").write_text(json.dumps(udp.samples))
         fc.close()
         fr.close()
         if attacker is not None:
@@ -462,9 +513,6 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
     row["harness"] = {"t_action_monotonic": t_action, "t_action_wall": t_action_wall, "t_end_monotonic": t_end,
                       "wall_minus_monotonic_s": wall_minus_mono}
     row["sync_before_s"] = sync_s
-    udp_after = udp_counters()
-    row["udp_drops"] = {k: udp_after[k] - udp_before[k] for k in ("InErrors", "RcvbufErrors")
-                        if k in udp_after and k in udp_before} or None
     if ended_early and row.get("outcome") == "premature" and row.get("explained_by_stall"):
         # a node latched a timeout inside a measured stall before the run was in its stride:
         # a premature attempt like any other, explained the same way
@@ -722,7 +770,7 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
         t_ref = min(t_ref, sup["fault_t_monotonic"])
     # (the run's end if it ended first)
     t_ref_wall = t_action_wall if (t_action_wall is not None and t_ref == t_start) else wall_of(t_ref)
-    lost = checked = None
+    lost = checked = window_end = None
     lost_where: dict = {}
     if t_ref_wall is not None:
         # what the receiver could not have logged: a SIGKILLed controller's last flush
@@ -732,6 +780,14 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
         # before the signal, counted as lost)
         margin = {"kill-controller": prof.flush_s + 0.02, "term-controller": prof.T + 0.001}.get(sc.action, 0.0)
         lost, checked = frames_lost(d / "rig_frames.log", d / "frames.log", t_ref_wall, margin, lost_where)
+        window_end = t_ref_wall - margin - offset            # monotonic
+    # datagrams the namespace dropped on a full receive queue, in the window and in the attempt
+    try:
+        samples = json.loads((d / "udp_drops.json").read_text())
+    except (OSError, ValueError):
+        samples = []
+    row["udp_drops"] = ({"in_window": drops_until(samples, window_end), "attempt": drops_until(samples, None)}
+                        if samples else None)
     if (not detected and not row["premature"] and sc.expect and sup.get("fault") in ("sensor_timeout", "rig_watchdog")
             and sup.get("fault") not in sc.expect):
         row["premature"] = f"controller {sup.get('fault')} instead of {'/'.join(sc.expect)} ({sup.get('reason')})"
@@ -818,11 +874,11 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
 def loss_explained(row: dict) -> bool:
     """Frames an attempt lost are the transport's, not the nodes' code, only where it is
     measured: the namespace's UDP counters show at least as many datagrams dropped on a full
-    receive queue in the attempt (a reader that did not read for the queue's length: 256
+    receive queue up to the end of the attempt's frame-loss window (a reader that did not read for the queue's length: 256
     datagrams, ~75 ms of the controller's traffic at 1 kHz). They still count as lost
     (scenario_ok) either way."""
     lost = row.get("frames_lost") or 0
-    return lost == 0 or ((row.get("udp_drops") or {}).get("RcvbufErrors") or 0) >= lost
+    return lost == 0 or ((row.get("udp_drops") or {}).get("in_window") or 0) >= lost
 
 
 def _pct(xs, q):
@@ -949,7 +1005,7 @@ def reevaluate(out: Path, progress=print) -> tuple[list[dict], list[dict]]:
         else:
             row = evaluate(sc, d, prof, h.get("t_action_monotonic"), h.get("t_action_wall"), h.get("t_end_monotonic"),
                            old["controller_exit"], old["rig_exit"], h.get("wall_minus_monotonic_s"))
-        row.update({k: old[k] for k in ("attempt", "sync_before_s", "udp_drops") if k in old})
+        row.update({k: old[k] for k in ("attempt", "sync_before_s") if k in old})
         if h:
             row["harness"] = h
         if row["outcome"] != old["outcome"]:

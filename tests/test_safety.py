@@ -429,7 +429,8 @@ def test_input_lag_counts_how_late_the_controller_took_each_set(tmp_path):
 def test_udp_counters_count_what_a_full_receive_queue_drops():
     """hil/faults.py udp_counters, the measurement loss_explained rests on: in a private
     namespace, 2000 datagrams to a socket nobody reads; the queue keeps some, and the
-    namespace's RcvbufErrors grows by exactly the rest."""
+    namespace's RcvbufErrors grows by exactly the rest. Then loss_explained and drops_until
+    (only the drops up to the window's end count) on made-up rows."""
     from psfb_hil.hil.bus import in_private_netns
     code = ("import socket, json; from psfb_hil.hil.faults import udp_counters\n"
             "r = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); r.bind(('127.0.0.1', 0)); r.setblocking(False)\n"
@@ -447,9 +448,14 @@ def test_udp_counters_count_what_a_full_receive_queue_drops():
     assert 0 < kept < 2000 and kept + dropped == 2000, (kept, dropped)
     from psfb_hil.hil.faults import loss_explained
     assert loss_explained({"frames_lost": 0, "udp_drops": None})
-    assert loss_explained({"frames_lost": 3, "udp_drops": {"RcvbufErrors": 3}})
-    assert not loss_explained({"frames_lost": 3, "udp_drops": {"RcvbufErrors": 2}})
+    assert loss_explained({"frames_lost": 3, "udp_drops": {"in_window": 3, "attempt": 3}})
+    # drops after the window (a dying node's socket) explain nothing in it
+    assert not loss_explained({"frames_lost": 3, "udp_drops": {"in_window": 2, "attempt": 160}})
     assert not loss_explained({"frames_lost": 3, "udp_drops": None})
+    from psfb_hil.hil.faults import drops_until
+    samples = [(10.0, 5), (10.2, 7), (10.5, 9), (11.0, 9)]
+    assert drops_until(samples, 10.1) == 0 and drops_until(samples, 10.197) == 2
+    assert drops_until(samples, 10.4) == 2 and drops_until(samples, None) == 4 and drops_until([], 10.0) is None
 
 
 @pytest.mark.netns
