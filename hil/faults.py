@@ -874,10 +874,13 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
 def loss_explained(row: dict) -> bool:
     """Frames an attempt lost are the transport's, not the nodes' code, only where it is
     measured: the namespace's UDP counters show at least as many datagrams dropped on a full
-    receive queue up to the end of the attempt's frame-loss window (a reader that did not read for the queue's length: 256
-    datagrams, ~75 ms of the controller's traffic at 1 kHz). They still count as lost
-    (scenario_ok) either way."""
-    lost = row.get("frames_lost") or 0
+    receive queue up to the end of the attempt's frame-loss window (a reader that did not
+    read for the queue's length: 256 datagrams, ~75 ms of the controller's traffic at 1 kHz).
+    A loss that was not counted (frames_lost None) is not explained. Lost frames still count
+    as lost (scenario_ok) either way."""
+    lost = row.get("frames_lost")
+    if lost is None:
+        return False
     return lost == 0 or ((row.get("udp_drops") or {}).get("in_window") or 0) >= lost
 
 

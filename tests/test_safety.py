@@ -452,6 +452,7 @@ def test_udp_counters_count_what_a_full_receive_queue_drops():
     # drops after the window (a dying node's socket) explain nothing in it
     assert not loss_explained({"frames_lost": 3, "udp_drops": {"in_window": 2, "attempt": 160}})
     assert not loss_explained({"frames_lost": 3, "udp_drops": None})
+    assert not loss_explained({"frames_lost": None, "udp_drops": {"in_window": 0, "attempt": 0}})
     from psfb_hil.hil.faults import drops_until
     samples = [(10.0, 5), (10.2, 7), (10.5, 9), (11.0, 9)]
     assert drops_until(samples, 10.1) == 0 and drops_until(samples, 10.197) == 2
