@@ -206,11 +206,14 @@ def _get_attr(obj, dotted: str):
 
 class Law(Protocol):
     """What every law of every rig kind offers the controller cores (hil/control_core.py,
-    hil/rigs/maglev.py): built by `make_law`, reset on the first measurement, then one
-    `step(t, measurement)` per period returning the kind's command."""
+    hil/rigs/maglev.py): built by `make_law`, prepared once when its core is built (what no
+    measurement decides, so that period 0 costs what the others do), reset on the first
+    measurement, then one `step(t, measurement)` per period returning the kind's command."""
 
     registry_name: str
     rig_kind: str
+
+    def prepare(self) -> None: ...
 
     def reset(self, meas) -> None: ...
 

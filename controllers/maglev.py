@@ -251,6 +251,11 @@ class MaglevPSFB:
                          mdl.M, mdl.g, mdl.i_pm_a, mdl.inductance_h, mdl.resistance_ohm, mdl.backemf_v_s_per_m,
                          tr.z_end_m, tr.amplitude_m, tr.omega_rad_s, tr.rate_1_s, tr.z0_m], dtype=np.float64)
 
+    def prepare(self) -> None:
+        """The kernels' parameter vector from the current gains (Law.prepare; reset builds it
+        again, as the trajectory then starts at the measured gap)."""
+        self._par = self.parameters()
+
     def reset(self, meas: MaglevMeasurement) -> None:
         """Start the trajectory at the measured gap and e_f(0) = 0 (6.17): p(0) = k e(0)."""
         self.traj.start_at(meas.z)

@@ -142,9 +142,7 @@ class ControllerCoreBase(abc.ABC):
     def __init__(self, law, codec: RigCodec, assembler, period_s: float, supervisor: Supervisor | None = None,
                  step_limits: dict | None = None):
         self.law = law
-        prepare = getattr(law, "prepare", None)
-        if callable(prepare):
-            prepare()             # the law's period-invariant arguments, now, not in period 0
+        law.prepare()             # the law's period-invariant arguments, now, not in period 0
         self.codec = codec
         self.T = float(period_s)
         self.assembler = assembler

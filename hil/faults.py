@@ -47,6 +47,7 @@ All times are CLOCK_MONOTONIC of this host (one clock for every process and name
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -172,6 +173,11 @@ def load_profile(config: str = CONFIG, law: str | None = None) -> Profile:
         exp = exp.with_overrides(controller=law)
     if exp.run.pacing != "realtime":
         raise ConfigError(f"hil faults: {config} has run.pacing {exp.run.pacing!r}; the suite needs realtime")
+    if exp.secoc_key_file is not None:
+        # checked here, once: a key the nodes cannot read would otherwise end every attempt
+        # at its start, each reported as an attack accepted
+        from psfb_hil.drivers.secoc import load_key
+        load_key(exp.secoc_key_file)
     core = exp.make_controller_core()
     cycles = sensor_cycles(core.codec, exp.run.period_s)
     return Profile(config=str(config), law=exp.law, T=exp.run.period_s, watchdog_s=exp.run.watchdog_s,
@@ -301,18 +307,18 @@ def _frames(path: Path, tx: bool | None):
     return out
 
 
-def frames_lost(sender_log: Path, receiver_log: Path, t_ref_wall: float, margin_s: float = 0.0,
+def frames_lost(sender_log: Path, receiver_log: Path, end: float,
                 where: dict | None = None) -> tuple[int, int]:
     """(missing, checked): frames `sender_log` records as sent (T) from the receiver's first
-    logged frame up to t_ref - margin that are missing from `receiver_log`. `where` (a dict)
-    gets where the missing frames lie: their ids, the first and the last one's send time
-    relative to the window's end (s, negative: before it) and to the receiver's first frame."""
+    logged frame up to `end` (wall time, the window's end) that are missing from
+    `receiver_log`. `where` (a dict) gets where the missing frames lie: their ids, the first
+    and the last one's send time relative to the window's end (s, negative: before it) and to
+    the receiver's first frame."""
     got = _frames(receiver_log, None)
     sent_all = _frames(sender_log, True)
     if not got:
         return len(sent_all), len(sent_all)
     first = got[0][0]                  # frames sent before the receiver listened are not lost
-    end = t_ref_wall - margin_s
     sent = [f for f in sent_all if first <= f[0] < end]
     have = {(i, d) for _, i, d in got}
     gone = [(t, i) for t, i, d in sent if (i, d) not in have]
@@ -323,10 +329,26 @@ def frames_lost(sender_log: Path, receiver_log: Path, t_ref_wall: float, margin_
     return len(gone), len(sent)
 
 
-def _spawn(args, log_path: Path):
-    f = open(log_path, "w")
-    return subprocess.Popen([sys.executable, "-m", "psfb_hil", *args], stdin=subprocess.DEVNULL, stdout=f,
-                            stderr=subprocess.STDOUT), f
+def _spawn(stack: contextlib.ExitStack, args, log_path: Path, module: str = "psfb_hil") -> subprocess.Popen:
+    """`python -m <module> *args`, its output to log_path. The stack closes the file and, if
+    the process still runs when it unwinds (the harness itself failed), kills it."""
+    f = stack.enter_context(open(log_path, "w"))
+    p = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL, stdout=f,
+                         stderr=subprocess.STDOUT)
+    stack.callback(_reap, p)
+    return p
+
+
+def _restore_lo() -> None:
+    """lo up again after a bus-down, with its multicast route."""
+    from psfb_hil.hil.bus import NETNS_SETUP
+    subprocess.run(["sh", "-c", NETNS_SETUP], check=False)
+
+
+def _reap(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.kill()
+        p.wait()
 
 
 def udp_counters() -> dict[str, int]:
@@ -349,8 +371,9 @@ class UdpDropSampler:
     attempts), and a node writing its files at its end does not read either. So an attempt's
     drops are only taken up to the end of its frame-loss window (drops_until)."""
 
-    def __init__(self, every_s: float = 0.005):
+    def __init__(self, path: Path | None = None, every_s: float = 0.005):
         import threading
+        self.path = path                # where __exit__ writes the samples (JSON)
         self.every_s = every_s
         self.samples: list[tuple[float, int]] = []
         self._stop = threading.Event()
@@ -376,6 +399,8 @@ class UdpDropSampler:
     def __exit__(self, *exc) -> None:
         self._stop.set()
         self._thread.join()
+        if self.path is not None:
+            self.path.write_text(json.dumps(self.samples))
 
 
 def drops_until(samples: list, t_end: float | None, slack_s: float = 0.005) -> int | None:
@@ -423,7 +448,6 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
         shutil.rmtree(d)
     d.mkdir(parents=True)
     sync_s = quiesce_disks()
-    udp = UdpDropSampler().__enter__()
     common = ["--config", prof.config, "--controller", prof.law, "--bus-json", json.dumps(bus_cfg)]
     if sc.security:
         # refusal does not depend on the pacing, and lock-step has no sensor timeout for a
@@ -439,18 +463,21 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
     attacker = None
     if sc.security == "key-mismatch":
         ctrl_args[ctrl_args.index(prof.config)] = str(_other_key_config(prof, d))
-    ctrl, fc = _spawn(ctrl_args, d / "control.out")
-    rig, fr = _spawn(rig_args, d / "rig.out")
-    if sc.security in ("spoof", "replay"):
-        f_att = open(d / "attack.out", "w")
-        attacker = subprocess.Popen([sys.executable, "-m", "psfb_hil.hil.attack", sc.security, "--config", prof.config,
-                                     "--bus-json", json.dumps(bus_cfg), "--at-periods", str(int(round(sc.at_s / prof.T))),
-                                     "--out", str(d)],
-                                    stdin=subprocess.DEVNULL, stdout=f_att, stderr=subprocess.STDOUT)
     t_action = t_action_wall = None
-    started = time.monotonic()
     no_run, ended_early = None, False
-    try:
+    with contextlib.ExitStack() as stack:
+        # unwound in reverse: the processes reaped (if the harness failed) and their files
+        # closed, then the sampler stopped and its samples written, then lo up again
+        if sc.action == "bus-down":
+            stack.callback(_restore_lo)
+        stack.enter_context(UdpDropSampler(d / "udp_drops.json"))
+        ctrl = _spawn(stack, ctrl_args, d / "control.out")
+        rig = _spawn(stack, rig_args, d / "rig.out")
+        if sc.security in ("spoof", "replay"):
+            attacker = _spawn(stack, [sc.security, "--config", prof.config, "--bus-json", json.dumps(bus_cfg),
+                                      "--at-periods", str(int(round(sc.at_s / prof.T))), "--out", str(d)],
+                              d / "attack.out", module="psfb_hil.hil.attack")
+        started = time.monotonic()
         if sc.action:
             # wait for the run to be in its stride: both logs flushed once, i.e. the rig is
             # sending and the controller is answering (the rig's log alone can fill while it
@@ -495,16 +522,6 @@ def run_scenario(sc: Scenario, d: Path, bus_cfg: dict, prof: Profile) -> dict:
         # wall clock minus monotonic clock, now: the logs' wall times are compared with the
         # nodes' monotonic ones with the offset of the run (a re-evaluation later has another)
         wall_minus_mono = time.time() - time.monotonic()
-    finally:
-        udp.__exit__()
-        (d / "udp_drops.json").write_text(json.dumps(udp.samples))
-        fc.close()
-        fr.close()
-        if attacker is not None:
-            f_att.close()
-        if sc.action == "bus-down":                      # lo back, with its multicast route
-            from psfb_hil.hil.bus import NETNS_SETUP
-            subprocess.run(["sh", "-c", NETNS_SETUP], check=False)
     if sc.security:
         row = evaluate_security(sc, d, prof, ctrl.returncode, rig.returncode)
     else:
@@ -779,8 +796,9 @@ def evaluate(sc: Scenario, d: Path, prof: Profile, t_action, t_action_wall, t_en
         # (measured in CI on 2026-12-22: the last two frames of a sensor set, sent about 0.3 ms
         # before the signal, counted as lost)
         margin = {"kill-controller": prof.flush_s + 0.02, "term-controller": prof.T + 0.001}.get(sc.action, 0.0)
-        lost, checked = frames_lost(d / "rig_frames.log", d / "frames.log", t_ref_wall, margin, lost_where)
-        window_end = t_ref_wall - margin - offset            # monotonic
+        end_wall = t_ref_wall - margin
+        lost, checked = frames_lost(d / "rig_frames.log", d / "frames.log", end_wall, lost_where)
+        window_end = end_wall - offset            # the same end, monotonic (the drop samples')
     # datagrams the namespace dropped on a full receive queue, in the window and in the attempt
     try:
         samples = json.loads((d / "udp_drops.json").read_text())

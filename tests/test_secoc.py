@@ -153,6 +153,18 @@ def test_secoc_config_errors_are_one_line(tmp_path):
         lines = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("compil")]
         assert len(lines) == 1 and words in lines[0], r.stderr
         assert str(key.read_bytes()) not in r.stderr
+    # the fault suite checks the key before it starts a node: one line, not an attempt per
+    # scenario each reported as an attack accepted (what it did before)
+    suite = tmp_path / "suite.yaml"
+    suite.write_text(yaml.safe_dump({"base": str(ROOT / "configs" / "faults-tendon-1khz-secoc.yaml"),
+                                     "bus": {"interface": "auto", "fd": True,
+                                             "secoc": {"key_file": str(tmp_path / "missing")}}}))
+    r = subprocess.run([sys.executable, "-m", "psfb_hil", "faults", "--config", str(suite), "--only", "spoof",
+                        "--repeat", "1", "--out", str(tmp_path / "f")], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300)
+    lines = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("compil")]
+    assert r.returncode == 2 and len(lines) == 1 and "hil keygen --out" in lines[0], r.stderr
+    assert not (tmp_path / "f" / "spoof").exists()
 
 
 @needs_netns

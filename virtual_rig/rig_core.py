@@ -208,13 +208,13 @@ class RigCoreBase(abc.ABC):
         self._cmd_mask, self._cmd_counter = 0, None
         if counter != (self.k & 0xF):
             if self.clock is not None and counter == ((self.k - 1) & 0xF) and not self.got_command:
-                self._command_seen()
                 # real time: the answer to the previous period's sensors, come after its
                 # boundary. It is still the newest command there is: applied from the next
                 # boundary (delay 2 for that period) unless this period's own answer comes
                 # first; discarding it would hold an older one, and a run of late answers
                 # would then leave the loop open (measured: docs/safety.md). The period
                 # still counts as missed.
+                self._command_seen()
                 gather_codes(self.classifier.last_values, self._cmd_rows, self._cmd_cols, self.latest)
                 self.counts["late_command"] += 1
                 return False
