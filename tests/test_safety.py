@@ -473,8 +473,9 @@ def test_fault_suite_at_1khz_every_attempt_counts(tmp_path):
     chain moves every attempt; a stall of the machine moves one), results lost after a fault
     the node survives, an exit status that disagrees with the suite's rule. It does not
     assert that rule itself (>= 95 % met, every miss explained by a measured stall): that is
-    a figure of the machine, and on the CI machine of stop 28 it was 62 of 80 met with 5
-    misses unexplained; `hil faults` exits 6 on it, which is checked."""
+    a figure of the machine (on this 2-core VM from 62 of 80 met on a busy day to 304 of 320
+    at N = 20 on a quiet one, every miss there a timeout latched while the peer node was
+    stalled: docs/safety.md §5); `hil faults` exits 6 on it, which is checked."""
     out = tmp_path / "faults"
     r = subprocess.run([sys.executable, "-m", "psfb_hil", "faults", "--out", str(out), "--repeat", "5"], cwd=ROOT,
                        capture_output=True, text=True, timeout=3000, env=dict(os.environ))

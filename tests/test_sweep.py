@@ -241,15 +241,24 @@ def test_interrupted_sweep_keeps_its_cases_and_resume_runs_only_the_rest(serial_
     _, ref = serial_reference
     out = tmp_path / "int"
     cmd = [sys.executable, "-m", "psfb_hil", "sweep", str(SMALL), "--out", str(out), "--workers", "2", "--no-worst"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Ctrl-C as a terminal gives it: a test runner started in the background by a shell
+    # without job control ignores SIGINT, its children inherit that, and Python then installs
+    # no KeyboardInterrupt handler (measured here on 2026-12-24: the sweep ran to its end and
+    # exited 0). The sweep under test gets Python's own handler back first.
+    ctrl_c = [sys.executable, "-c", "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+              "sys.argv[0] = 'hil'; runpy.run_module('psfb_hil', run_name='__main__', alter_sys=True)", *cmd[3:]]
+    proc = subprocess.Popen(ctrl_c, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
+    sent = None
     while time.monotonic() < deadline and proc.poll() is None:
-        if (out / "cases").exists() and len(list((out / "cases").glob("*.json"))) >= 4:
+        n = len(list((out / "cases").glob("*.json"))) if (out / "cases").exists() else 0
+        if n >= 4:
             proc.send_signal(signal.SIGINT)                  # Ctrl-C
+            sent = n
             break
         time.sleep(0.02)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
+    assert proc.returncode == 130, (f"SIGINT sent at {sent} case files", err)
     assert "interrupted" in err and "--resume runs the rest" in err
     first = {p.name: (p.stat().st_mtime_ns, p.read_text()) for p in (out / "cases").glob("*.json")}
     assert 4 <= len(first) < 16

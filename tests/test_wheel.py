@@ -58,13 +58,16 @@ def venv(tmp_path_factory):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     py = tmp / "venv" / "bin" / "python"
+    # without the caller's PYTHONPATH: a source tree on it (with the egg-info `pip wheel` left
+    # there) is an installed psfb_hil to pip, which then installs nothing (measured 2026-12-24)
+    env = dict(os.environ, PSFB_KERNEL_CACHE=str(tmp / "kcache"), PYTHONPATH="")
     r = subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheels[0])],
-                       capture_output=True, text=True, timeout=600)
+                       capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
+    assert (py.parent / "hil").exists(), "the wheel's console script was not installed"
     (tmp / "run.py").write_text(RUNNER)
     work = tmp / "work"                          # outside the repository: nothing found by cwd
     work.mkdir()
-    env = dict(os.environ, PSFB_KERNEL_CACHE=str(tmp / "kcache"), PYTHONPATH="")
     return py, tmp / "run.py", work, env
 
 
