@@ -19,6 +19,7 @@ from psfb_hil.drivers.frames import (A_BAD, A_COUNTER, A_OK, A_SLOT, FRAME_CLASS
 from psfb_hil.drivers.tendon_rig import (SensorAssembler, TendonRigCodec, command_codes_kernel, pack_channels,
                                          sensor_values)
 from psfb_hil.drivers.codes import CtrlState
+from psfb_hil.models.validate import ConfigError
 from psfb_hil.hil.results import CoreSummary, LinkSummary, TendonSummary
 from psfb_hil.hil.supervisor import FAULT_CODES, Limits, SupervisionSettings, Supervisor, all_finite, sup_frame, sup_measure
 from psfb_hil.models.jit import Pack, cube, kernel, mat, register_warmup, vec
@@ -303,8 +304,21 @@ class ControllerCoreBase(abc.ABC):
         self.sup.rig_status_flags(int(v[c_amp]), int(v[c_wd]), now, self.k, self._amps_on)
 
     @abc.abstractmethod
-    def _grow(self) -> None:
-        """Make room for results row self._row (the rig kind's record arrays, doubled when full)."""
+    def _grow(self, rows: int | None = None) -> None:
+        """Make room for results row self._row (the rig kind's record arrays, doubled when
+        full), or, with `rows`, for that many rows at once (reserve)."""
+
+    def reserve(self, rows: int) -> None:
+        """Room for `rows` results rows now, before the loop (hil/control_node.py, offline).
+        A record that doubles inside a real-time loop copies itself there: at 2^19 rows of
+        the tendon core (23 columns), 96 MB into a new 192 MB array; a 1 kHz soak ended on
+        the rig's 50 ms watchdog 96 periods after that row, its controller measured 101.5 ms
+        late (2026-12-24, benchmarks/soak.py)."""
+        try:
+            self._grow(int(rows))
+        except MemoryError as exc:
+            raise ConfigError(f"run.duration_s: the results of {int(rows)} periods do not fit in memory "
+                              f"({int(rows) * 8 * max(1, self._rec.shape[1]) / 1e6:.0f} MB); run shorter") from exc
 
     @abc.abstractmethod
     def _convert(self, k: int, measure: bool, now: float) -> None:
@@ -425,10 +439,15 @@ class TendonControllerCore(ControllerCoreBase):
         out["saturated"] = self._sat
         return out
 
-    def _grow(self) -> None:
-        if self._row < self._cap:
+    def _grow(self, rows: int | None = None) -> None:
+        if rows is None:
+            if self._row < self._cap:
+                return
+            cap = max(1024, 2 * self._cap)
+        elif rows <= self._cap:
             return
-        cap = max(1024, 2 * self._cap)
+        else:
+            cap = rows
         rec = np.zeros((cap, self._width))
         rec[:self._cap] = self._rec[:self._cap]
         sat = np.zeros((cap, self.m), dtype=bool)

@@ -133,6 +133,10 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     next_ready = time.monotonic() + 0.01
     last_rx = time.monotonic()
     total = int(round(duration_s / core.T))
+    # the whole run's results rows now: a record that doubled inside the loop would stop it
+    # for its copy (96 MB at 2^19 rows: a soak's controller stalled 101.5 ms on it); the run
+    # ends at most 1000 periods after `total`
+    core.reserve(total + 1001)
     last_k = -1
     own_ids = core.codec.frames.ids_sent_by("CTRL")
     rig_status_id = core.codec.frames["RIG_Status"].frame_id

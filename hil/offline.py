@@ -28,6 +28,7 @@ def run_offline(exp: Experiment, progress=None, log=None):
     total = n_periods(exp)
     T = exp.run.period_s
     rig.reserve(total)
+    ctrl.reserve(total)
     # the period's calls, looked up once (the loop does nothing else)
     sensor_frames, rig_handle, ctrl_handle, advance = rig.sensor_frames, rig.handle, ctrl.handle, rig.advance
     sup = ctrl.sup

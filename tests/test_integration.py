@@ -133,3 +133,22 @@ def test_busload_of_4_motor_rig_within_60_percent():
     assert frac <= 0.60
     r = _hil("busload", str(CONFIG))
     assert r.returncode == 0 and "bus load: 56.1 %" in r.stdout
+
+
+def test_both_loops_reserve_the_runs_results_before_they_start():
+    """A results record that doubles inside a real-time loop copies itself there: at 2^19
+    rows, 96 MB into a new 192 MB array; a 1 kHz soak ended on the rig's 50 ms watchdog 96
+    periods after that row, its controller 101.5 ms late (2026-12-24). Offline reserves the
+    run's periods exactly; the bus node reserves them, plus the 1001 periods it may run past
+    the duration, before its first receive."""
+    import can
+    from psfb_hil.hil.control_node import ControlNodeError, run_controller
+    from psfb_hil.hil.offline import make_cores
+    exp = load_experiment(CONFIG).with_overrides(controller="pid", duration=2.5)
+    _, ctrl = run_offline(exp)
+    assert ctrl._cap == 2500 and ctrl._row == 2500          # doubling would have left 4096
+    _, core = make_cores(exp)
+    with can.Bus(interface="virtual", channel="psfb-reserve-test", receive_own_messages=False) as b:
+        with pytest.raises(ControlNodeError):                # no rig on this bus: the start-up timeout
+            run_controller(core, b, duration_s=3.0, startup_timeout_s=0.2)
+    assert core._cap == 3000 + 1001 and core._row == 0

@@ -70,10 +70,15 @@ class MaglevControllerCore(ControllerCoreBase):
         """The results arrays by name (column views, recorded rows and the free ones)."""
         return {k: self._rec[:, j] for j, k in enumerate(self.REC)}
 
-    def _grow(self) -> None:
-        if self._row < self._cap:
+    def _grow(self, rows: int | None = None) -> None:
+        if rows is None:
+            if self._row < self._cap:
+                return
+            cap = max(1024, 2 * self._cap)
+        elif rows <= self._cap:
             return
-        cap = max(1024, 2 * self._cap)
+        else:
+            cap = rows
         rec = np.zeros((cap, len(self.REC)))
         rec[:self._cap] = self._rec[:self._cap]
         self._rec, self._cap = rec, cap
