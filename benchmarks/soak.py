@@ -1,10 +1,11 @@
 """Soak: a long real-time run, rig and controller as two processes (issue 17).
 
-    python benchmarks/soak.py [--duration 600] [--law psfb] [--config tendon-2link-4motor]
+    python benchmarks/soak.py [--duration 600] [--law psfb] [--config configs/soak-tendon-1khz.yaml]
                               [--sample-s 5] [--out runs/soak]
 
 One `hil run --pacing realtime` (1 kHz, the thesis's 2-link/4-motor experiment, psfb by
-default) over the configured bus (udp_multicast in a private network namespace here). While it
+default; the default profile configs/soak-tendon-1khz.yaml sets a 20 ms sensor timeout, see
+its header) over the configured bus (udp_multicast in a private network namespace here). While it
 runs, every --sample-s the resident set (VmRSS, /proc/PID/status) of the rig and of the
 controller process is read (both found as descendants of the `hil run` process). Printed at
 the end, from OUT/summary.json and the samples:
@@ -87,7 +88,7 @@ def growth_mb_h(samples: list[tuple[float, int]], skip_s: float = 60.0) -> tuple
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default=str(ROOT / "configs" / "tendon-2link-4motor.yaml"))
+    ap.add_argument("--config", default=str(ROOT / "configs" / "soak-tendon-1khz.yaml"))
     ap.add_argument("--duration", type=float, default=600.0)
     ap.add_argument("--law", default="psfb")
     ap.add_argument("--sample-s", type=float, default=5.0)
