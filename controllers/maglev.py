@@ -252,9 +252,9 @@ class MaglevPSFB:
                          tr.z_end_m, tr.amplitude_m, tr.omega_rad_s, tr.rate_1_s, tr.z0_m], dtype=np.float64)
 
     def prepare(self) -> None:
-        """The kernels' parameter vector from the current gains (Law.prepare; reset builds it
-        again, as the trajectory then starts at the measured gap)."""
-        self._par = self.parameters()
+        """Law.prepare: nothing left to build. __init__ builds the kernels' parameter vector,
+        and reset, which runs before the first period (the trajectory then starts at the
+        measured gap), builds it again from the gains of that moment."""
 
     def reset(self, meas: MaglevMeasurement) -> None:
         """Start the trajectory at the measured gap and e_f(0) = 0 (6.17): p(0) = k e(0)."""

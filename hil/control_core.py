@@ -165,10 +165,12 @@ class ControllerCoreBase(abc.ABC):
         self.rig_watchdog = False
         self.zero_periods = 0
         self._seq = {"CTRL_Status": 0, "CTRL_AmpEnable": 0}
-        self.compute_s: list[float] = []
-        # filled by the bus node only (time.monotonic() per answered period, hil/timing.py)
-        self.t_sensor_rx: list[float] = []
-        self.t_command_tx: list[float] = []
+        # per results row: compute_s, and (filled by the bus node only, stamp_bus) t_sensor_rx
+        # and t_command_tx (time.monotonic(), hil/timing.py); grown and reserved with the record,
+        # so that a period appends no Python float (a soak's controller grew 478 MB/h on three
+        # such lists, 2026-12-24)
+        self._stamps = np.zeros((0, 3))
+        self._bus_rows = 0
         # message indices and columns handle() looks at (no per-frame dicts or Decoded)
         fs = codec.frames
         self.assembler.bind(self.classifier)
@@ -185,6 +187,7 @@ class ControllerCoreBase(abc.ABC):
         self._rig_vals: np.ndarray | None = None
         self._amps_on = True
         self._row = 0                     # results rows recorded (one per answered sensor set)
+        self._cap = 0                     # rows the record (and self._stamps) has room for
         # one kernel per frame (rx_frame) unless some message is on the cantools path
         self._fast = not self.classifier._fallback
 
@@ -289,7 +292,7 @@ class ControllerCoreBase(abc.ABC):
         else:
             sup.commanded()
         sup.after_period(self.k, now)
-        self.compute_s.append(time.perf_counter() - t0)
+        self._stamps[self._row - 1, 0] = time.perf_counter() - t0     # the row just written
         return frames
 
     def _rig_status(self, mi: int, now: float) -> None:
@@ -303,10 +306,27 @@ class ControllerCoreBase(abc.ABC):
         self._amps_on = all(v[c] for c in self._enabled_cols)
         self.sup.rig_status_flags(int(v[c_amp]), int(v[c_wd]), now, self.k, self._amps_on)
 
-    @abc.abstractmethod
     def _grow(self, rows: int | None = None) -> None:
-        """Make room for results row self._row (the rig kind's record arrays, doubled when
-        full), or, with `rows`, for that many rows at once (reserve)."""
+        """Make room for results row self._row (the record doubled when full, at least 1024
+        rows), or, with `rows`, for that many rows at once (reserve). Never shrinks."""
+        if rows is None:
+            if self._row < self._cap:
+                return
+            cap = max(1024, 2 * self._cap)
+        elif rows <= self._cap:
+            return
+        else:
+            cap = rows
+        old = self._cap
+        self._resize(cap)
+        st = np.zeros((cap, 3))
+        st[:old] = self._stamps[:old]
+        self._stamps = st
+
+    @abc.abstractmethod
+    def _resize(self, cap: int) -> None:
+        """The rig kind's record arrays at `cap` rows, the first self._cap rows kept;
+        self._cap = cap."""
 
     def reserve(self, rows: int) -> None:
         """Room for `rows` results rows now, before the loop (hil/control_node.py, offline).
@@ -364,13 +384,23 @@ class ControllerCoreBase(abc.ABC):
         vals["ClearFault"] = int(clear_fault)
         return self.codec.message("CTRL_AmpEnable", vals, self._next("CTRL_AmpEnable"))
 
+    def stamp_bus(self, t_rx: float, t_ready: float) -> None:
+        """The bus node's stamps of the row just answered (hil/timing.py): when its sensor set's
+        completing frame came out of recv(), and when its commands were ready to send."""
+        r = self._row - 1
+        self._stamps[r, 1] = t_rx
+        self._stamps[r, 2] = t_ready
+        self._bus_rows = self._row
+
     def stamps(self) -> dict[str, np.ndarray]:
-        return {"compute_s": np.array(self.compute_s), "t_sensor_rx": np.array(self.t_sensor_rx),
-                "t_command_tx": np.array(self.t_command_tx)}
+        """compute_s per row; t_sensor_rx and t_command_tx per row on the bus (empty offline)."""
+        st, nb = self._stamps, self._bus_rows
+        return {"compute_s": st[:self._row, 0].copy(), "t_sensor_rx": st[:nb, 1].copy(),
+                "t_command_tx": st[:nb, 2].copy()}
 
     def link_summary(self) -> LinkSummary:
         """The transport side of summary.json: periods lost, frames by class, supervision, compute time."""
-        comp = np.array(self.compute_s)
+        comp = self._stamps[:self._row, 0]
         return {
             "lost_periods": int(self.lost_periods),
             "duplicate_sets": int(self.duplicate_sets),
@@ -403,7 +433,6 @@ class TendonControllerCore(ControllerCoreBase):
         super().__init__(law, codec, SensorAssembler(codec), period_s, supervisor, step_limits)
         n, m = codec.layout.n, codec.layout.m
         self.n, self.m = n, m
-        self._cap = 0
         # the results: one float row per answered set (REC_COLUMNS), saturation flags apart
         self._cols = {}
         c = 0
@@ -439,15 +468,7 @@ class TendonControllerCore(ControllerCoreBase):
         out["saturated"] = self._sat
         return out
 
-    def _grow(self, rows: int | None = None) -> None:
-        if rows is None:
-            if self._row < self._cap:
-                return
-            cap = max(1024, 2 * self._cap)
-        elif rows <= self._cap:
-            return
-        else:
-            cap = rows
+    def _resize(self, cap: int) -> None:
         rec = np.zeros((cap, self._width))
         rec[:self._cap] = self._rec[:self._cap]
         sat = np.zeros((cap, self.m), dtype=bool)

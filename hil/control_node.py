@@ -87,7 +87,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
 
     Timing: for every answered period the node stamps (time.monotonic()) when the frame
     completing the sensor set came out of recv() and when the encoded answer was handed
-    to the first send (core.t_sensor_rx, core.t_command_tx; hil/timing.py). With `rt` (real-time pacing,
+    to the first send (core.stamp_bus; hil/timing.py). With `rt` (real-time pacing,
     mode tuned) the heap is frozen before the run (drivers/realtime.py); the
     receive is python-can's own blocking recv() in this thread (no Notifier thread hop).
 
@@ -122,6 +122,11 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
         send(core.enable_frame(not dry_run))
         send(core.status_frame("DRYRUN" if dry_run else "READY"))
 
+    # the whole run's results rows now, before the warm-up's collection and before anything
+    # is announced to the rig (a run too long for memory stops here, one line): a record that
+    # doubled inside the loop would stop it for its copy (96 MB at 2^19 rows: a soak's
+    # controller stalled 101.5 ms on it); the run ends at most 1000 periods after its end
+    core.reserve(int(round(duration_s / core.T)) + 1001)
     run_state = "DRYRUN" if dry_run else "RUNNING"
     status_every = max(1, int(round(0.01 / core.T)))
     enable_every = max(1, int(round(0.1 / core.T)))
@@ -133,10 +138,6 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     next_ready = time.monotonic() + 0.01
     last_rx = time.monotonic()
     total = int(round(duration_s / core.T))
-    # the whole run's results rows now: a record that doubled inside the loop would stop it
-    # for its copy (96 MB at 2^19 rows: a soak's controller stalled 101.5 ms on it); the run
-    # ends at most 1000 periods after `total`
-    core.reserve(total + 1001)
     last_k = -1
     own_ids = core.codec.frames.ids_sent_by("CTRL")
     rig_status_id = core.codec.frames["RIG_Status"].frame_id
@@ -231,8 +232,7 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
                 else:
                     send(r)
             if replies:
-                core.t_sensor_rx.append(t_rx)
-                core.t_command_tx.append(t_ready)
+                core.stamp_bus(t_rx, t_ready)
                 started = True
                 k = core.k
                 if k // status_every != last_k // status_every:

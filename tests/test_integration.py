@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from psfb_hil.hil.bus import in_private_netns, MULTICAST_BUS
-from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.config import ConfigError, load_experiment
 from psfb_hil.hil.offline import run_offline
 
 from conftest import CONFIG, ROOT, needs_netns  # noqa: F401  (needs_netns: also imported from here)
@@ -140,15 +140,26 @@ def test_both_loops_reserve_the_runs_results_before_they_start():
     rows, 96 MB into a new 192 MB array; a 1 kHz soak ended on the rig's 50 ms watchdog 96
     periods after that row, its controller 101.5 ms late (2026-12-24). Offline reserves the
     run's periods exactly; the bus node reserves them, plus the 1001 periods it may run past
-    the duration, before its first receive."""
+    the duration, before it sends anything. The per-row time stamps are reserved with them
+    (three lists of Python floats grew the soak's controller by 478 MB/h)."""
     import can
     from psfb_hil.hil.control_node import ControlNodeError, run_controller
     from psfb_hil.hil.offline import make_cores
     exp = load_experiment(CONFIG).with_overrides(controller="pid", duration=2.5)
     _, ctrl = run_offline(exp)
     assert ctrl._cap == 2500 and ctrl._row == 2500          # doubling would have left 4096
+    # the per-row stamps are reserved with the record (no Python float appended per period)
+    assert ctrl._stamps.shape == (2500, 3) and len(ctrl.results()["compute_s"]) == 2500
+    assert np.all(ctrl.results()["compute_s"] > 0) and len(ctrl.results()["t_sensor_rx"]) == 0
     _, core = make_cores(exp)
     with can.Bus(interface="virtual", channel="psfb-reserve-test", receive_own_messages=False) as b:
         with pytest.raises(ControlNodeError):                # no rig on this bus: the start-up timeout
             run_controller(core, b, duration_s=3.0, startup_timeout_s=0.2)
-    assert core._cap == 3000 + 1001 and core._row == 0
+    assert core._cap == 3000 + 1001 and core._row == 0 and core._stamps.shape == (4001, 3)
+    # a run too long for memory stops before anything is sent: one ConfigError, no frame
+    _, core = make_cores(exp)
+    with can.Bus(interface="virtual", channel="psfb-reserve-test-2", receive_own_messages=False) as b, \
+            can.Bus(interface="virtual", channel="psfb-reserve-test-2", receive_own_messages=False) as rig_side:
+        with pytest.raises(ConfigError, match="do not fit in memory"):
+            run_controller(core, b, duration_s=1e12, startup_timeout_s=0.2)
+        assert rig_side.recv(timeout=0.05) is None

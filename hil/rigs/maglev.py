@@ -59,7 +59,6 @@ class MaglevControllerCore(ControllerCoreBase):
         super().__init__(law, codec, MaglevSensorAssembler(codec), period_s, supervisor, step_limits)
         self.clamp_counts = np.zeros(1, dtype=int)
         self.gap_out_of_range = 0
-        self._cap = 0
         self._rec = np.zeros((0, len(self.REC)))          # one row per answered set, columns REC
         self._pos = np.zeros(1)
         self._got = (0.0, 0.0, 0, False)
@@ -70,15 +69,7 @@ class MaglevControllerCore(ControllerCoreBase):
         """The results arrays by name (column views, recorded rows and the free ones)."""
         return {k: self._rec[:, j] for j, k in enumerate(self.REC)}
 
-    def _grow(self, rows: int | None = None) -> None:
-        if rows is None:
-            if self._row < self._cap:
-                return
-            cap = max(1024, 2 * self._cap)
-        elif rows <= self._cap:
-            return
-        else:
-            cap = rows
+    def _resize(self, cap: int) -> None:
         rec = np.zeros((cap, len(self.REC)))
         rec[:self._cap] = self._rec[:self._cap]
         self._rec, self._cap = rec, cap
