@@ -14,8 +14,12 @@ the end, from OUT/summary.json and the samples:
                        periods lost (must all be 0); late commands apart
     deadline misses    hil/timing.py (inside / outside measured stalls)
     supervisor faults  the controller's latched fault (none), how each node ended
-    RSS growth         per process, MB/h: least-squares slope of VmRSS after the first 60 s
-                       (start-up, kernel cache load and warm-up excluded), and first/last
+    RSS growth         per process, MB/h: least-squares slope of VmRSS over the samples taken
+                       inside the control loop (its first sensor set, results.npz t_sensor_rx[0],
+                       to its end, summary.json loop_end_t_monotonic; both CLOCK_MONOTONIC like
+                       the samples), its first 60 s excluded; first/last in that window. The
+                       samples before the loop (start-up: imports, kernel cache, locked memory)
+                       and after it (shutdown frees memory) are printed apart, not fitted
     log size           the controller's frame log, MB and MB/h
 
 Not run in CI (it takes --duration seconds); the figures go in the issue note.
@@ -75,15 +79,17 @@ def rss_kb(pid: int) -> int | None:
     return None
 
 
-def growth_mb_h(samples: list[tuple[float, int]], skip_s: float = 60.0) -> tuple[float | None, int, int]:
-    """(slope MB/h after skip_s, first kB, last kB) of (t, kB) samples."""
-    if not samples:
-        return None, 0, 0
-    t = np.array([s[0] for s in samples])
-    kb = np.array([s[1] for s in samples], dtype=float)
-    sel = t >= t[0] + skip_s
-    slope = float(np.polyfit(t[sel], kb[sel], 1)[0]) * 3600 / 1024 if sel.sum() >= 3 else None
-    return slope, int(kb[0]), int(kb[-1])
+def growth_mb_h(samples: list[tuple[float, int]], start: float, end: float,
+                skip_s: float = 60.0) -> tuple[float | None, int, int, int]:
+    """(slope MB/h, first kB, last kB, count) of the (t, kB) samples with
+    start + skip_s <= t <= end; slope None below 3 samples."""
+    sel = [(t, kb) for t, kb in samples if start + skip_s <= t <= end]
+    if not sel:
+        return None, 0, 0, 0
+    t = np.array([x[0] for x in sel])
+    kb = np.array([x[1] for x in sel], dtype=float)
+    slope = float(np.polyfit(t, kb, 1)[0]) * 3600 / 1024 if len(sel) >= 3 else None
+    return slope, int(kb[0]), int(kb[-1]), len(sel)
 
 
 def main() -> int:
@@ -109,7 +115,7 @@ def main() -> int:
                              cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True)
         while p.poll() is None:
-            now = time.monotonic() - t0
+            now = time.monotonic()                    # CLOCK_MONOTONIC, as the nodes' stamps
             for pid in descendants(p.pid):
                 name = node_of(pid)
                 kb = rss_kb(pid) if name else None
@@ -123,7 +129,7 @@ def main() -> int:
     finally:
         os.unlink(cfg)
     wall = time.monotonic() - t0
-    (out / "soak_rss.json").write_text(json.dumps(samples) + "\n")
+    (out / "soak_rss.json").write_text(json.dumps({"t0_monotonic": t0, **samples}) + "\n")
     try:
         s = json.loads((out / "summary.json").read_text())
     except (OSError, ValueError):
@@ -154,10 +160,22 @@ def main() -> int:
               + " / ".join(f"{t['round_trip_us'][k]:.0f}" for k in ("p50", "p99", "p99.9", "max")) + " us")
     print(f"supervisor: fault {sup.get('fault')} ({sup.get('reason')}); own stalls controller "
           f"{sup.get('own_stalls')}, rig {rig.get('own_stalls')}")
-    for name in ("rig", "control"):
-        slope, first, last = growth_mb_h(samples[name])
-        print(f"RSS {name}: {first / 1024:.1f} MB -> {last / 1024:.1f} MB over {len(samples[name])} samples; "
-              f"growth after 60 s {'n/a' if slope is None else f'{slope:+.2f} MB/h'}")
+    try:
+        loop = (float(np.load(out / "results.npz")["t_sensor_rx"][0]), float(s["loop_end_t_monotonic"]))
+    except (OSError, KeyError, IndexError, ValueError, TypeError):
+        loop = None
+    if loop is None:
+        print("RSS: n/a (no loop window: results.npz t_sensor_rx or summary.json loop_end_t_monotonic missing)")
+    else:
+        print(f"control loop: {loop[1] - loop[0]:.1f} s, from {loop[0] - t0:.1f} s after the soak's start")
+    for name in ("rig", "control") if loop else ():
+        slope, first, last, count = growth_mb_h(samples[name], *loop)
+        before = [kb for t, kb in samples[name] if t < loop[0]]
+        after = [kb for t, kb in samples[name] if t > loop[1]]
+        print(f"RSS {name}: in the loop after its first 60 s {first / 1024:.1f} MB -> {last / 1024:.1f} MB over "
+              f"{count} samples, growth {'n/a' if slope is None else f'{slope:+.2f} MB/h'}; before the loop "
+              f"{max(before, default=0) / 1024:.1f} MB at most, after it (shutdown) "
+              + (f"{after[-1] / 1024:.1f} MB" if after else "no sample"))
     if log_mb is not None:
         print(f"frame log: {s.get('frames_logged')} frames, {log_mb:.1f} MB ({log_mb * 3600 / max(args.duration, 1):.0f} MB/h)")
     return 0 if p.returncode == 0 else p.returncode
