@@ -5,8 +5,10 @@
 
 Speed, three figures:
   1. `hil.offline.run_offline` itself (the loop `hil sim` runs: rig and controller cores, every
-     frame encoded and decoded, RK4 with the rig's substeps), kernels compiled or loaded before
-     the timing starts: wall against simulated time.
+     frame encoded and decoded, RK4 with the rig's substeps), kernels compiled or loaded and the
+     loop's modules imported before the timing starts (a first 50-period run, timed and printed
+     apart: until 2026-12-24 this figure included python-can's import, ~0.7 s, and read 14-15x
+     for a loop at ~35x): wall against simulated time.
   2. The same period, taken apart with perf_counter around each part (the stamps cost ~0.3 us
      a period): rig sensor frames, controller (decode, supervise, law, encode), rig command
      frame + period (amplifier, truth row, RK4: rig.handle + rig.advance); the plant's RK4 period
@@ -138,6 +140,10 @@ def main() -> int:
     args = ap.parse_args()
     exp = load_experiment(args.config).with_overrides(controller=args.law, duration=args.duration)
     warm_up()
+    # a first, short run_offline imports what the loop needs and has not been imported yet
+    # (python-can, which imports asammdf with sympy and pandas: ~0.7 s) and loads the kernels
+    # that warm_up did not register; timed apart, so that figure 1 is the loop itself
+    first, _, _ = loop_wall(exp.with_overrides(duration=min(0.05, args.duration)))
     N = n_periods(exp)
     wall, cpu, rig = loop_wall(exp)
     if args.loop_only:
@@ -145,6 +151,8 @@ def main() -> int:
         return 0
     print(f"offline {exp.name} / {exp.law}, {exp.run.duration_s:g} s at {1 / exp.run.period_s:g} Hz, "
           f"RK4 x {rig.p.substeps} per period{'' if JIT_ENABLED else ' (NUMBA_DISABLE_JIT: interpreted)'}")
+    print(f"  first run_offline of the process ({n_periods(exp.with_overrides(duration=min(0.05, args.duration)))} "
+          f"periods, imports and kernel loads; not in figure 1): {first:.2f} s")
     print(f"  run_offline: wall {wall:.2f} s = {1e6 * wall / N:.1f} us/period: "
           f"{exp.run.duration_s / wall:.1f}x real time (goal >= 50x); CPU {cpu:.2f} s = "
           f"{exp.run.duration_s / cpu:.1f}x")

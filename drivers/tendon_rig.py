@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+import inspect
 import math
 
 import can
@@ -23,6 +24,23 @@ MAX_LINKS = 2
 MAX_MOTORS = 6
 
 FD_DBC_NAME = "tendon_rig_fd"
+
+# can.Message's parameters in python-can 4.x's order: the per-period frames are built with
+# positional arguments when the installed python-can has this order (0.36 against 0.56 us a
+# frame, measured 2026-12-24), with keywords otherwise
+_MESSAGE_ORDER = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
+                  "dlc", "data", "is_fd", "is_rx", "bitrate_switch")
+MESSAGE_POSITIONAL = tuple(inspect.signature(can.Message.__init__).parameters)[1:12] == _MESSAGE_ORDER
+
+
+def frames_from(specs, channel) -> list[can.Message]:
+    """One can.Message per (frame id, is FD, memoryview of its payload) of `specs`, the payload
+    copied into the bytearray the Message keeps."""
+    M = can.Message
+    if MESSAGE_POSITIONAL:
+        return [M(0.0, i, False, False, False, channel, None, bytearray(v), fd, True, fd) for i, fd, v in specs]
+    return [M(arbitration_id=i, is_extended_id=False, is_fd=fd, bitrate_switch=fd, data=bytearray(v),
+              channel=channel) for i, fd, v in specs]
 
 
 def link_signals(n: int) -> list[str]:
@@ -220,16 +238,20 @@ class TendonRigCodec:
         self.command_raw = np.zeros((len(self.command_codecs), ms), dtype=np.int64)
         self.command_out = np.zeros((len(self.command_codecs), ck.MAX_LEN), dtype=np.uint8)
         self.compiled = all(c.compiled for c in self.sensor_codecs + self.command_codecs) and self.uniform_cells
+        # (id, FD, payload view) per frame: views of the two output arrays, which the pack
+        # kernels overwrite in place each period
+        self._sensor_specs = [(c.frame_id, c.is_fd, self.sensor_out[j, :c.length].data)
+                              for j, c in enumerate(self.sensor_codecs)]
+        self._command_specs = [(c.frame_id, c.is_fd, self.command_out[j, :c.length].data)
+                               for j, c in enumerate(self.command_codecs)]
 
     # ---------------------------------------------------------------- messages
     def message(self, name: str, values: dict, counter: int) -> can.Message:
         return self.frames.message(name, values, counter, self.channel)
 
-    def _messages(self, codecs, out) -> list[can.Message]:
-        ch = self.channel
-        # a bytearray is what can.Message keeps (bytes would be copied once more)
-        return [can.Message(arbitration_id=c.frame_id, is_extended_id=False, is_fd=c.is_fd, bitrate_switch=c.is_fd,
-                            data=bytearray(out[j, :c.length]), channel=ch) for j, c in enumerate(codecs)]
+    def command_frames(self) -> list[can.Message]:
+        """The command frames packed last into command_out (pack_channels, tendon_answer)."""
+        return frames_from(self._command_specs, self.channel)
 
     # ---------------------------------------------------------------- rig side
     def encode_sensors(self, counter: int, link_counts, motor_counts, cell_codes) -> list[can.Message]:
@@ -257,7 +279,7 @@ class TendonRigCodec:
             n = self.layout.n
             return self.encode_sensors(counter, codes[:n].tolist(), codes[n:n + self.layout.m].tolist(),
                                        codes[n + self.layout.m:].tolist())
-        return self._messages(self.sensor_codecs, self.sensor_out)
+        return frames_from(self._sensor_specs, self.channel)
 
     def command_codes(self, decoded_by_msg: dict) -> list[int]:
         """Current codes for motors 1..m from decoded command messages {name: values}."""
@@ -282,7 +304,7 @@ class TendonRigCodec:
                                               self.frames.cdb.glob) != 0:
             groups = _group(self.layout.commands, codes)
             return [self.message(name, groups[name], counter) for name in self.layout.command_messages]
-        return self._messages(self.command_codecs, self.command_out)
+        return self.command_frames()
 
 
 class SensorAssembler(SetAssembler):

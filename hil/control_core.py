@@ -30,6 +30,7 @@ CTRL_STATES = {s.name: int(s) for s in CtrlState}          # CTRL_Status.State b
 
 # rx_frame's result: class | R_FIRST | R_COMPLETE | (frames in the E2E window + 2) << R_TOTAL
 R_CLASS, R_FIRST, R_COMPLETE, R_TOTAL = 15, 16, 32, 8
+_R_ATTENTION = R_CLASS | R_FIRST | R_COMPLETE
 
 
 @kernel
@@ -240,6 +241,12 @@ class ControllerCoreBase(abc.ABC):
             mi = clf.index.get(msg.arbitration_id, -1)
             r = rx_frame(mi, msg.data, clf.lay, clf.flt, clf.glob, clf.st, clf.cnt, self._ast, self._sup_slot,
                          sup._si, sup._sf, now, k0, sup.stall.total)
+            # the common case in one test: an ok frame of a set not yet complete, not the rig's
+            # status, not the first of its class, the E2E window within its limit (total in
+            # -1 .. e2e_max_errors: R_TOTAL field 1 .. e2e_max_errors + 2; the low bits < 2^R_TOTAL)
+            if (not r & _R_ATTENTION and r >= 1 << R_TOTAL and r < (sup.s.e2e_max_errors + 3) << R_TOTAL
+                    and mi != self._rig_status_mi):
+                return []
             if r & R_FIRST:
                 clf._first.append((mi, r & R_CLASS))
         else:
@@ -264,7 +271,8 @@ class ControllerCoreBase(abc.ABC):
         if not r & R_COMPLETE:
             return []
         counter = int(self._ast[A_COUNTER])
-        self._grow()
+        if self._row >= self._cap:
+            self._grow()
         t0 = time.perf_counter()
         if self.k is None:
             k, dup = 0, False
@@ -338,7 +346,15 @@ class ControllerCoreBase(abc.ABC):
             self._grow(int(rows))
         except MemoryError as exc:
             raise ConfigError(f"run.duration_s: the results of {int(rows)} periods do not fit in memory "
-                              f"({int(rows) * 8 * max(1, self._rec.shape[1]) / 1e6:.0f} MB); run shorter") from exc
+                              f"({int(rows) * self.row_bytes() / 1e6:.0f} MB); run shorter") from exc
+
+    def row_bytes(self) -> int:
+        """Bytes of one results row: the kind's record arrays (_record_arrays) and the stamps."""
+        return sum(a.itemsize * int(np.prod(a.shape[1:])) for a in self._record_arrays()) + self._stamps.itemsize * 3
+
+    @abc.abstractmethod
+    def _record_arrays(self) -> tuple:
+        """The kind's per-row record arrays (row-major, one row per answered set)."""
 
     @abc.abstractmethod
     def _convert(self, k: int, measure: bool, now: float) -> None:
@@ -468,6 +484,9 @@ class TendonControllerCore(ControllerCoreBase):
         out["saturated"] = self._sat
         return out
 
+    def _record_arrays(self) -> tuple:
+        return self._rec, self._sat
+
     def _resize(self, cap: int) -> None:
         rec = np.zeros((cap, self._width))
         rec[:self._cap] = self._rec[:self._cap]
@@ -528,7 +547,7 @@ class TendonControllerCore(ControllerCoreBase):
             np.subtract(row[1 + n:1 + 2 * n], row[1:1 + n], out=row[1 + 2 * n:1 + 3 * n])
         self._row = r + 1
         if res == 0 and self._pack:
-            return c._messages(c.command_codecs, c.command_out)
+            return c.command_frames()
         return c.command_messages(counter, self._codes)
 
     def results(self) -> dict[str, np.ndarray]:

@@ -126,7 +126,8 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     # is announced to the rig (a run too long for memory stops here, one line): a record that
     # doubled inside the loop would stop it for its copy (96 MB at 2^19 rows: a soak's
     # controller stalled 101.5 ms on it); the run ends at most 1000 periods after its end
-    core.reserve(int(round(duration_s / core.T)) + 1001)
+    total = int(round(duration_s / core.T))
+    core.reserve(total + 1001)
     run_state = "DRYRUN" if dry_run else "RUNNING"
     status_every = max(1, int(round(0.01 / core.T)))
     enable_every = max(1, int(round(0.1 / core.T)))
@@ -137,7 +138,6 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     start_deadline = time.monotonic() + startup_timeout_s
     next_ready = time.monotonic() + 0.01
     last_rx = time.monotonic()
-    total = int(round(duration_s / core.T))
     last_k = -1
     own_ids = core.codec.frames.ids_sent_by("CTRL")
     rig_status_id = core.codec.frames["RIG_Status"].frame_id

@@ -160,6 +160,9 @@ def test_both_loops_reserve_the_runs_results_before_they_start():
     _, core = make_cores(exp)
     with can.Bus(interface="virtual", channel="psfb-reserve-test-2", receive_own_messages=False) as b, \
             can.Bus(interface="virtual", channel="psfb-reserve-test-2", receive_own_messages=False) as rig_side:
-        with pytest.raises(ConfigError, match="do not fit in memory"):
+        with pytest.raises(ConfigError, match="do not fit in memory") as err:
             run_controller(core, b, duration_s=1e12, startup_timeout_s=0.2)
         assert rig_side.recv(timeout=0.05) is None
+    # the size it states: 23 float columns, 4 saturation flags and the 3 stamps a row
+    assert core.row_bytes() == 23 * 8 + 4 * 1 + 3 * 8
+    assert f"({(10 ** 15 + 1001) * 212 / 1e6:.0f} MB)" in str(err.value)

@@ -69,6 +69,9 @@ class MaglevControllerCore(ControllerCoreBase):
         """The results arrays by name (column views, recorded rows and the free ones)."""
         return {k: self._rec[:, j] for j, k in enumerate(self.REC)}
 
+    def _record_arrays(self) -> tuple:
+        return (self._rec,)
+
     def _resize(self, cap: int) -> None:
         rec = np.zeros((cap, len(self.REC)))
         rec[:self._cap] = self._rec[:self._cap]
