@@ -1,7 +1,7 @@
 """Offline simulation of the 20 s 2-link/4-motor experiment: speed and accuracy (issues 7, 16).
 
     python benchmarks/offline_sim.py [--law pid] [--duration 20] [--config tendon-2link-4motor]
-                                     [--processes pid,psfb] [--no-accuracy] [--reference]
+                                     [--processes pid,psfb] [--no-accuracy] [--reference] [--repeat 5]
 
 Speed, three figures:
   1. `hil.offline.run_offline` itself (the loop `hil sim` runs: rig and controller cores, every
@@ -15,6 +15,8 @@ Speed, three figures:
      alone (TendonPlant.step on a copy of the final state, timed apart after the run).
   3. Whole processes with start-up (issue 16's count): `hil sim --duration 61` minus
      `hil sim --duration 1`, --no-plot --quiet, for each law of --processes; goal <= 2 s (30x).
+Figures 1 and 3 are run --repeat times (default 5): every run is printed, the median is the
+figure, the worst and the count within the goal beside it.
 `--reference`: figure 1 again in a child process with NUMBA_DISABLE_JIT=1 (every kernel the same
 function uncompiled: the interpreted path), over a shorter run, and the ratio.
 
@@ -136,6 +138,8 @@ def main() -> int:
     ap.add_argument("--reference", action="store_true",
                     help="also time the loop with NUMBA_DISABLE_JIT=1 (interpreted kernels)")
     ap.add_argument("--reference-duration", type=float, default=0.5)
+    ap.add_argument("--repeat", type=int, default=5,
+                    help="runs of figure 1 and of each whole-process pair (all printed; the median is the figure)")
     ap.add_argument("--loop-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     exp = load_experiment(args.config).with_overrides(controller=args.law, duration=args.duration)
@@ -145,7 +149,10 @@ def main() -> int:
     # that warm_up did not register; timed apart, so that figure 1 is the loop itself
     first, _, _ = loop_wall(exp.with_overrides(duration=min(0.05, args.duration)))
     N = n_periods(exp)
-    wall, cpu, rig = loop_wall(exp)
+    runs = [loop_wall(exp) for _ in range(1 if args.loop_only else max(1, args.repeat))]
+    walls = [w for w, _, _ in runs]
+    j = int(np.argsort(walls)[len(walls) // 2])           # the median run (the upper one of an even count)
+    wall, cpu, rig = runs[j]
     if args.loop_only:
         print(f"LOOP_US_PER_PERIOD {1e6 * wall / N:.3f}")
         return 0
@@ -155,7 +162,8 @@ def main() -> int:
           f"periods, imports and kernel loads; not in figure 1): {first:.2f} s")
     print(f"  run_offline: wall {wall:.2f} s = {1e6 * wall / N:.1f} us/period: "
           f"{exp.run.duration_s / wall:.1f}x real time (goal >= 50x); CPU {cpu:.2f} s = "
-          f"{exp.run.duration_s / cpu:.1f}x")
+          f"{exp.run.duration_s / cpu:.1f}x; the median of {len(runs)} runs, each (us/period): "
+          + " ".join(f"{1e6 * w / N:.1f}" for w in walls) + f"; worst {exp.run.duration_s / max(walls):.1f}x")
     split, rig2 = parts(exp)
     split_total = sum(split.values())
     print(f"  taken apart ({split_total:.2f} s with the stamps):")
@@ -172,11 +180,15 @@ def main() -> int:
             print(f"  reference (NUMBA_DISABLE_JIT=1, {args.reference_duration:g} s run): {ref:.0f} us/period = "
                   f"{1e3 / ref:.2f}x real time; compiled is {ref / (1e6 * wall / N):.0f}x faster")
     for law in [s for s in args.processes.split(",") if s]:
-        w61, w1, c61, c1 = whole_processes(args.config, law)
+        pairs = [whole_processes(args.config, law) for _ in range(max(1, args.repeat))]
+        diffs = [w61 - w1 for w61, w1, _, _ in pairs]
+        w61, w1, c61, c1 = pairs[int(np.argsort(diffs)[len(diffs) // 2])]
         d, dc = w61 - w1, c61 - c1
+        met = sum(x <= 2 for x in diffs)
         print(f"  whole processes, {law}: hil sim --duration 61 {w61:.2f} s, --duration 1 {w1:.2f} s: "
               f"difference {d:.2f} s = {60 / d:.1f}x real time (goal <= 2 s, 30x): {'ok' if d <= 2 else 'MISSED'}; "
-              f"CPU {c61:.2f} - {c1:.2f} = {dc:.2f} s ({60 / dc:.1f}x)")
+              f"CPU {c61:.2f} - {c1:.2f} = {dc:.2f} s ({60 / dc:.1f}x); the median of {len(pairs)} pairs, "
+              f"each (s): " + " ".join(f"{x:.2f}" for x in diffs) + f"; within 2 s: {met} of {len(pairs)}")
     if args.no_accuracy:
         return 0
     ref_plant = TendonPlant(exp.rig_params())
