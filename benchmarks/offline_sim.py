@@ -16,7 +16,7 @@ Speed, three figures:
   3. Whole processes with start-up (issue 16's count): `hil sim --duration 61` minus
      `hil sim --duration 1`, --no-plot --quiet, for each law of --processes; goal <= 2 s (30x).
 Figures 1 and 3 are run --repeat times (default 5): every run is printed, the median is the
-figure, the worst and the count within the goal beside it.
+figure; beside it the worst run (figure 1) and the count of pairs within the goal (figure 3).
 `--reference`: figure 1 again in a child process with NUMBA_DISABLE_JIT=1 (every kernel the same
 function uncompiled: the interpreted path), over a shorter run, and the ratio.
 

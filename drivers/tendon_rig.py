@@ -26,8 +26,10 @@ MAX_MOTORS = 6
 FD_DBC_NAME = "tendon_rig_fd"
 
 # can.Message's parameters in python-can 4.x's order: the per-period frames are built with
-# positional arguments when the installed python-can has this order (0.36 against 0.56 us a
-# frame, measured 2026-12-24), with keywords otherwise
+# positional arguments when the installed python-can has this order, with keywords otherwise
+# (measured 2026-12-24, a 3-frame list: 0.36 us a frame positional from a payload view, 0.56
+# with keywords from the view, 1.0 with keywords from a bytearray of a numpy row slice, the
+# code before 6b5b02d)
 _MESSAGE_ORDER = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
                   "dlc", "data", "is_fd", "is_rx", "bitrate_switch")
 MESSAGE_POSITIONAL = tuple(inspect.signature(can.Message.__init__).parameters)[1:12] == _MESSAGE_ORDER

@@ -242,8 +242,9 @@ class ControllerCoreBase(abc.ABC):
             r = rx_frame(mi, msg.data, clf.lay, clf.flt, clf.glob, clf.st, clf.cnt, self._ast, self._sup_slot,
                          sup._si, sup._sf, now, k0, sup.stall.total)
             # the common case in one test: an ok frame of a set not yet complete, not the rig's
-            # status, not the first of its class, the E2E window within its limit (total in
-            # -1 .. e2e_max_errors: R_TOTAL field 1 .. e2e_max_errors + 2; the low bits < 2^R_TOTAL)
+            # status, not the first of its class, the E2E window within its limit (total <=
+            # e2e_max_errors and not -2, the ring full: R_TOTAL field 1 .. e2e_max_errors + 2;
+            # the low bits, at most 6 | R_FIRST | R_COMPLETE, < 2^R_TOTAL)
             if (not r & _R_ATTENTION and r >= 1 << R_TOTAL and r < (sup.s.e2e_max_errors + 3) << R_TOTAL
                     and mi != self._rig_status_mi):
                 return []

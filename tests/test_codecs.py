@@ -117,35 +117,37 @@ _FRAME_FIELDS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_fra
 
 
 @pytest.mark.parametrize("dbc", ["tendon_rig", "tendon_rig_fd"])
-def test_period_frames_equal_keyword_built_messages_and_own_their_payload(dbc, monkeypatch):
+@pytest.mark.parametrize("positional", [True, False])
+def test_period_frames_equal_the_dict_path_and_own_their_payload(dbc, positional, monkeypatch):
     """The nodes' frames (drivers/tendon_rig.py frames_from: positional can.Message when
-    python-can has the expected parameter order) equal frames built with keywords, field by
-    field, for sensor and command frames; each owns its payload (the next period's packing
-    does not change a frame already handed out)."""
+    python-can has the expected parameter order, keywords otherwise) equal, field by field,
+    the frames of the dict path (encode_sensors / encode_command: cantools-checked codecs,
+    keyword Messages), for sensor and command frames; each owns its payload (the next
+    period's packing does not change a frame already handed out)."""
     import psfb_hil.drivers.tendon_rig as tr
     assert tr.MESSAGE_POSITIONAL            # the installed python-can has the order the fast path expects
-    enc, cells = Encoder(), [LoadCell() for _ in range(4)]
-    codec = TendonRigCodec(2, 4, enc, cells, Amplifier(), channel="vcan0", dbc=dbc)
+    monkeypatch.setattr(tr, "MESSAGE_POSITIONAL", positional)
+    enc, cells, amp = Encoder(), [LoadCell() for _ in range(4)], Amplifier()
+    codec = TendonRigCodec(2, 4, enc, cells, amp, channel="vcan0", dbc=dbc)
     assert codec.compiled
-
-    def both(make):
-        monkeypatch.setattr(tr, "MESSAGE_POSITIONAL", True)
-        a = make()
-        monkeypatch.setattr(tr, "MESSAGE_POSITIONAL", False)
-        b = make()
-        return a, b
-
     q, th, f = np.array([0.3, -0.2]), np.array([1.0, -1.0, 2.0, -2.0]), np.array([5.0, 6.0, 7.0, 8.0])
-    for a, b in (both(lambda: codec.sensor_messages(5, q, th, f)),
-                 both(lambda: codec.command_messages(5, np.array([10, -20, 30, -40], dtype=np.int64)))):
-        assert len(a) == len(b) > 0
-        for x, y in zip(a, b):
+    currents = [0.05, -0.1, 1.5, -2.25]
+    codes = np.array([amp.code(i) for i in currents], dtype=np.int64)
+    pairs = ((codec.sensor_messages(5, q, th, f),
+              codec.encode_sensors(5, [enc.counts(v) for v in q], [enc.counts(v) for v in th],
+                                   [c.code(v) for c, v in zip(cells, f)])),
+             (codec.command_messages(5, codes), codec.encode_command(5, currents)))
+    for fast, ref in pairs:
+        assert len(fast) == len(ref) > 0
+        for x, y in zip(fast, ref):
             assert {k: getattr(x, k) for k in _FRAME_FIELDS} == {k: getattr(y, k) for k in _FRAME_FIELDS}
             assert x.dlc == len(x.data) and x.is_fd == (dbc == "tendon_rig_fd") and x.channel == "vcan0"
-    first = codec.sensor_messages(5, q, th, f)
-    kept = [bytes(m.data) for m in first]
-    later = codec.sensor_messages(6, q + 0.1, th, f)
-    assert [bytes(m.data) for m in first] == kept != [bytes(m.data) for m in later]
+    for make, make_next in ((lambda: codec.sensor_messages(5, q, th, f), lambda: codec.sensor_messages(6, q + 0.1, th, f)),
+                            (lambda: codec.command_messages(5, codes), lambda: codec.command_messages(6, codes + 7))):
+        first = make()
+        kept = [bytes(m.data) for m in first]
+        later = make_next()
+        assert [bytes(m.data) for m in first] == kept != [bytes(m.data) for m in later]
 
 
 def test_table_crc_equals_cantools_profile2_on_random_payloads():
