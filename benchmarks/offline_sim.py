@@ -49,6 +49,11 @@ from psfb_hil.models.jit import JIT_ENABLED, warm_up  # noqa: E402
 from psfb_hil.virtual_rig.tendon_plant import TendonPlant  # noqa: E402
 
 
+def median_index(values) -> int:
+    """Index of the median of `values` (the upper middle one of an even count)."""
+    return int(np.argsort(values)[len(values) // 2])
+
+
 def loop_wall(exp) -> tuple[float, float, object]:
     """(wall s, CPU s of this process, rig) of one run_offline."""
     t0, c0 = time.perf_counter(), time.process_time()
@@ -147,18 +152,18 @@ def main() -> int:
     # a first, short run_offline imports what the loop needs and has not been imported yet
     # (python-can, which imports asammdf with sympy and pandas: ~0.7 s) and loads the kernels
     # that warm_up did not register; timed apart, so that figure 1 is the loop itself
-    first, _, _ = loop_wall(exp.with_overrides(duration=min(0.05, args.duration)))
+    first_exp = exp.with_overrides(duration=min(0.05, args.duration))
+    first, _, _ = loop_wall(first_exp)
     N = n_periods(exp)
     runs = [loop_wall(exp) for _ in range(1 if args.loop_only else max(1, args.repeat))]
     walls = [w for w, _, _ in runs]
-    j = int(np.argsort(walls)[len(walls) // 2])           # the median run (the upper one of an even count)
-    wall, cpu, rig = runs[j]
+    wall, cpu, rig = runs[median_index(walls)]
     if args.loop_only:
         print(f"LOOP_US_PER_PERIOD {1e6 * wall / N:.3f}")
         return 0
     print(f"offline {exp.name} / {exp.law}, {exp.run.duration_s:g} s at {1 / exp.run.period_s:g} Hz, "
           f"RK4 x {rig.p.substeps} per period{'' if JIT_ENABLED else ' (NUMBA_DISABLE_JIT: interpreted)'}")
-    print(f"  first run_offline of the process ({n_periods(exp.with_overrides(duration=min(0.05, args.duration)))} "
+    print(f"  first run_offline of the process ({n_periods(first_exp)} "
           f"periods, imports and kernel loads; not in figure 1): {first:.2f} s")
     print(f"  run_offline: wall {wall:.2f} s = {1e6 * wall / N:.1f} us/period: "
           f"{exp.run.duration_s / wall:.1f}x real time (goal >= 50x); CPU {cpu:.2f} s = "
@@ -182,7 +187,7 @@ def main() -> int:
     for law in [s for s in args.processes.split(",") if s]:
         pairs = [whole_processes(args.config, law) for _ in range(max(1, args.repeat))]
         diffs = [w61 - w1 for w61, w1, _, _ in pairs]
-        w61, w1, c61, c1 = pairs[int(np.argsort(diffs)[len(diffs) // 2])]
+        w61, w1, c61, c1 = pairs[median_index(diffs)]
         d, dc = w61 - w1, c61 - c1
         met = sum(x <= 2 for x in diffs)
         print(f"  whole processes, {law}: hil sim --duration 61 {w61:.2f} s, --duration 1 {w1:.2f} s: "

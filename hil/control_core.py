@@ -351,7 +351,7 @@ class ControllerCoreBase(abc.ABC):
 
     def row_bytes(self) -> int:
         """Bytes of one results row: the kind's record arrays (_record_arrays) and the stamps."""
-        return sum(a.itemsize * int(np.prod(a.shape[1:])) for a in self._record_arrays()) + self._stamps.itemsize * 3
+        return sum(a.itemsize * int(np.prod(a.shape[1:])) for a in (*self._record_arrays(), self._stamps))
 
     @abc.abstractmethod
     def _record_arrays(self) -> tuple:
