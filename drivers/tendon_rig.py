@@ -17,7 +17,7 @@ import numpy as np
 from psfb_hil.drivers.channels import Amplifier, Encoder, LoadCell
 from psfb_hil.drivers import codec_kernels as ck
 from psfb_hil.drivers.frames import FrameSet, SetAssembler
-from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.models.jit import Pack, cube, kernel, mat, register_warmup, vec
 
 DBC_NAME = "tendon_rig"
 MAX_LINKS = 2
@@ -148,6 +148,23 @@ def pack_channels(codes, wire_bits, n_wire, chan, raw, msgs, counter, out, lay, 
     return 0
 
 
+# the rig side's int64 Pack (TendonRigCodec._sb, _stab): its entries
+S_CHAN, S_RAW, S_MSGS, S_LAY, S_GLOB, S_CODES = range(6)
+
+
+@kernel
+def sensor_set_k(q, th, ten, fpar, sb, stab, wire_bits, n_wire, counter, out):
+    """Rig side, the period's sensor payloads in one call: sensor_codes into the pack's codes,
+    then pack_channels into out. sb, stab: the codec's int64 Pack [sensor chan, raw rows,
+    message indices, the DBC's lay, glob, codes] (models/jit.Pack: two arguments instead of
+    six arrays). Returns 0, 1 for a non-finite input, or pack_channels' error (< 0)."""
+    codes = vec(sb, stab, S_CODES)
+    if not sensor_codes(q, th, ten, fpar, codes):
+        return 1
+    return pack_channels(codes, wire_bits, n_wire, mat(sb, stab, S_CHAN), mat(sb, stab, S_RAW),
+                         vec(sb, stab, S_MSGS), counter, out, cube(sb, stab, S_LAY), vec(sb, stab, S_GLOB))
+
+
 @kernel
 def sensor_values(vals, chan, unw, wire_bits, fpar, q, th, ten, sat):
     """Controller side, a complete sensor set: raw values vals[mi, sig] of each channel ->
@@ -231,6 +248,12 @@ class TendonRigCodec:
         self.sensor_raw = np.zeros((len(self.sensor_codecs), ms), dtype=np.int64)
         self.sensor_out = np.zeros((len(self.sensor_codecs), ck.MAX_LEN), dtype=np.uint8)
         self.sensor_codes = np.zeros(n + 2 * m, dtype=np.int64)
+        # sensor_set_k's arrays as one int64 Pack; the raw rows and the codes it writes are
+        # views of it (the chan, message index and DBC arrays in it are constant copies)
+        sp = Pack([self.sensor_chan, self.sensor_raw, self.sensor_mi, fs.cdb.lay, fs.cdb.glob, self.sensor_codes],
+                  dtype=np.int64)
+        self._sb, self._stab = sp.buf, sp.tab
+        self.sensor_raw, self.sensor_codes = sp.views[S_RAW], sp.views[S_CODES]
         # controller side: raw values by message index of the whole DBC
         self.value_chan = np.array([(fs[msg].mi, fs[msg].signal_index[sig])
                                     for msg, sig in lay.links + lay.motors + lay.cells], dtype=np.int64)
@@ -268,20 +291,26 @@ class TendonRigCodec:
 
     def sensor_messages(self, counter: int, q, theta, tension) -> list[can.Message]:
         """The period's sensor frames straight from link/motor angles [rad] and cell tensions [N]:
-        counts, codes, pack and CRC in two kernels (the same frames as encode_sensors of
-        Encoder.counts / LoadCell.code)."""
-        codes = self.sensor_codes
-        if not self.compiled or not sensor_codes(q, theta, tension, self.fpar, codes):
+        counts, codes, pack and CRC in one kernel (sensor_set_k; the same frames as
+        encode_sensors of Encoder.counts / LoadCell.code)."""
+        s = 1
+        if self.compiled:
+            s = sensor_set_k(q, theta, tension, self.fpar, self._sb, self._stab, self.encoder.wire_bits,
+                             self.layout.n + self.layout.m, counter, self.sensor_out)
+        return self.sensor_frames_after(s, counter, q, theta, tension)
+
+    def sensor_frames_after(self, status: int, counter: int, q, theta, tension) -> list[can.Message]:
+        """The frames for sensor_set_k's `status`: 0, the payloads it packed; 1 (a non-finite
+        input, or the codec not compiled), the Python codecs from the values (which raise on a
+        non-finite one); < 0 (a pack error), the Python codecs from the codes it computed."""
+        if status == 0:
+            return frames_from(self._sensor_specs, self.channel)
+        if status > 0:
             enc = self.encoder
             return self.encode_sensors(counter, [enc.counts(v) for v in q], [enc.counts(v) for v in theta],
                                        [c.code(v) for c, v in zip(self.cells, tension)])
-        if pack_channels(codes, self.encoder.wire_bits, self.layout.n + self.layout.m, self.sensor_chan,
-                         self.sensor_raw, self.sensor_mi, counter, self.sensor_out,
-                         self.frames.cdb.lay, self.frames.cdb.glob) != 0:
-            n = self.layout.n
-            return self.encode_sensors(counter, codes[:n].tolist(), codes[n:n + self.layout.m].tolist(),
-                                       codes[n + self.layout.m:].tolist())
-        return frames_from(self._sensor_specs, self.channel)
+        codes, n, m = self.sensor_codes, self.layout.n, self.layout.m
+        return self.encode_sensors(counter, codes[:n].tolist(), codes[n:n + m].tolist(), codes[n + m:].tolist())
 
     def command_codes(self, decoded_by_msg: dict) -> list[int]:
         """Current codes for motors 1..m from decoded command messages {name: values}."""

@@ -11,9 +11,10 @@ the command answering period k is applied over [t_{k+1}, t_{k+2}]; with 0 (lock-
 or offline only) over [t_k, t_{k+1}].
 
 Numeric core (DESIGN.md, issue 16): the period's work is two kernels on arrays the core
-owns: `tendon_sensor_k` (the tensions at t_k plus the load-cell noise, drawn from the rig's
-generator in blocks of periods: the same stream as one draw per period) before the codec's
-sensor kernels, and `tendon_period_k` (amplifier: code -> current -> torque with the clamp
+owns: `tendon_sensor_set_k` (the tensions at t_k plus the load-cell noise, drawn from the
+rig's generator in blocks of periods: the same stream as one draw per period, then the codec's
+counts, codes and payloads, drivers/tendon_rig.py sensor_set_k; a period with fault injection
+takes the Python codecs instead), and `tendon_period_k` (amplifier: code -> current -> torque with the clamp
 flags and counts and the enables; the truth row of t_k into the preallocated record; the
 plant's RK4 period) for the integration. The equations stay where they are: the tension and
 the RK4 period are the plant's kernels (virtual_rig/tendon_plant.py), the amplifier's the one
@@ -24,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from psfb_hil.drivers.channels import Amplifier, Encoder, LoadCell
-from psfb_hil.drivers.tendon_rig import DBC_NAME, TendonRigCodec
+from psfb_hil.drivers.tendon_rig import DBC_NAME, TendonRigCodec, frames_from, sensor_set_k
 from psfb_hil.models.jit import kernel, register_warmup
 from psfb_hil.virtual_rig.rig_core import RIG_STATES, RecordRows, RigCoreBase  # noqa: F401 - RIG_STATES re-exported
 from psfb_hil.virtual_rig.tendon_plant import (PLANAR_TWO_LINK, TendonPlant, TendonRigParams, tendon_rk4_k,
@@ -62,6 +63,19 @@ def tendon_sensor_k(x, n, par, fbuf, z):
     tendon_tension_k(x, n, m, par, noisy, fbuf[_TAU + 2 * m:_TAU + 3 * m])
     for i in range(m):
         noisy[i] = noisy[i] + std[i] * z[i]
+
+
+@kernel
+def tendon_sensor_set_k(x, n, par, fbuf, noise, row, motor_encoders, fpar, sb, stab, wire_bits, counter, out):
+    """The period's sensor frames in one call: tendon_sensor_k with noise row `row` of the
+    block, then the codec's sensor_set_k on q, theta (0 without motor encoders) and the noisy
+    tensions; its status (0 = the payloads are in out)."""
+    m = noise.shape[1]
+    tendon_sensor_k(x, n, par, fbuf, noise[row])
+    noisy = fbuf[_TAU + m:_TAU + 2 * m]
+    if motor_encoders:
+        return sensor_set_k(x[:n], x[2 * n:2 * n + m], noisy, fpar, sb, stab, wire_bits, n + m, counter, out)
+    return sensor_set_k(x[:n], np.zeros(m), noisy, fpar, sb, stab, wire_bits, n + m, counter, out)
 
 
 @kernel
@@ -124,33 +138,47 @@ class TendonRigCore(RigCoreBase):
         return self._xv
 
     # ------------------------------------------------------------------ frames out
-    def _cell_readings(self) -> np.ndarray:
-        """Tensions at t_k plus this period's load-cell noise (one row of the generator's block)."""
+    def _noise_index(self) -> int:
+        """This period's row of the load-cell noise block (a new block drawn when used up)."""
         if self._noise_row >= self._noise.shape[0]:
             self._noise = self.rng.standard_normal((NOISE_BLOCK, self.p.m))
             self._noise_row = 0
-        z = self._noise[self._noise_row]
         self._noise_row += 1
+        return self._noise_row - 1
+
+    def _cell_readings(self) -> np.ndarray:
+        """Tensions at t_k plus this period's load-cell noise (one row of the generator's block)."""
+        z = self._noise[self._noise_index()]
         pl = self.plant
         tendon_sensor_k(self._xv[0], pl.n, pl.par, self._fbuf, z)
         return self._noisy
 
     def sensor_frames(self):
+        inj, c = self.injector, self.codec
+        if not inj and c.compiled:
+            # the common period: tensions, noise, counts, codes and payloads in one kernel
+            row, pl = self._noise_index(), self.plant
+            s = tendon_sensor_set_k(self._xv[0], pl.n, pl.par, self._fbuf, self._noise, row, self.p.motor_encoders,
+                                    c.fpar, c._sb, c._stab, c.encoder.wire_bits, self.k & 0xF, c.sensor_out)
+            if s == 0:
+                return frames_from(c._sensor_specs, c.channel)
+            _, q, th = self._views()
+            return c.sensor_frames_after(s, self.k & 0xF, q, th if self.p.motor_encoders else self._no_motor_counts,
+                                         self._noisy)
         noisy = self._cell_readings()
         x, q, th = self._views()
         if not self.p.motor_encoders:
             th = self._no_motor_counts               # the frames carry 0 counts (TendonRigParams)
-        inj = self.injector
         if not inj:
-            return self.codec.sensor_messages(self.k & 0xF, q, th, noisy)
+            return c.sensor_messages(self.k & 0xF, q, th, noisy)
         self.inject_period()
         q, noisy = inj.tendon_values(self.k * self.T, q, noisy)
         links = [self.encoder.counts(v) for v in q]
         motors = [self.encoder.counts(v) for v in th]
-        codes = [c.code(v) for c, v in zip(self.cells, noisy)]
-        frames = self.codec.encode_sensors(self.k & 0xF, links, motors, codes)
+        codes = [cl.code(v) for cl, v in zip(self.cells, noisy)]
+        frames = c.encode_sensors(self.k & 0xF, links, motors, codes)
         return inj.frames(self.k * self.T, frames, self.k & 0xF,
-                          lambda c: self.codec.encode_sensors(c, links, motors, codes))
+                          lambda cn: c.encode_sensors(cn, links, motors, codes))
 
     def amplifier_torque(self, codes) -> np.ndarray:
         """Torques of the amplifiers for set-point codes (clamp flags and counts updated)."""
@@ -199,6 +227,9 @@ def _warm_up() -> None:
     tau, cl, cc = np.zeros(m), np.zeros(m, dtype=bool), np.zeros(m, dtype=np.int64)
     fbuf = np.zeros(_TAU + 4 * m)
     tendon_sensor_k(x, n, par, fbuf, np.zeros(m))
+    codec = TendonRigCodec(n, m, Encoder(), [LoadCell() for _ in range(m)], Amplifier())
+    tendon_sensor_set_k(x, n, par, fbuf, np.zeros((2, m)), 1, True, codec.fpar, codec._sb, codec._stab,
+                        codec.encoder.wire_bits, 1, codec.sensor_out)
     amplifier_torque_k(codes, en, True, apar, tau, cl, cc)
     tendon_period_k(x, np.zeros(2 * m, dtype=np.int64), np.zeros(2 * m, dtype=bool), fbuf, True, PLANAR_TWO_LINK,
                     par, 0.001, 4, np.zeros((7, size)), np.zeros((1, 1 + size + 3 * m)), 0, 0.0)
