@@ -81,11 +81,12 @@ class Page:
 
 
 def run_one(config: Path, law: str, mode: str, duration: float, period: float, out: Path,
-            monitor: str = "") -> dict:
+            monitor: str = "", cpu: int | None = None) -> dict:
+    pin = f", cpu: {cpu}" if cpu is not None and mode == "tuned" else ""
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False, dir=out.parent) as f:
         f.write(f"base: {config}\nname: bench-{law}-{mode}\ncontroller: {law}\n"
                 f"run: {{pacing: realtime, period_s: {period}, duration_s: {duration}, "
-                f"command_delay_periods: 1, realtime: {{mode: {mode}}}}}\n")
+                f"command_delay_periods: 1, realtime: {{mode: {mode}{pin}}}}}\n")
         exp_path = f.name
     page = None
     try:
@@ -142,6 +143,9 @@ def main() -> int:
     ap.add_argument("--maglev", action="store_true", help="also the maglev at 1 kHz and 2 kHz")
     ap.add_argument("--no-tendon", action="store_true", help="only the maglev runs")
     ap.add_argument("--repeat", type=int, default=1, help="runs of each case (interleaved; every one reported)")
+    ap.add_argument("--cpu", type=int, default=None,
+                    help="tuned runs: pin rig and controller both to this CPU (run.realtime.cpu), so that a "
+                         "vCPU the host takes away stalls both nodes together, never one alone")
     ap.add_argument("--monitor", action="store_true",
                     help="each run also with `hil monitor` following its log, and with the monitor's page open "
                          "in a headless Chromium (the cost of watching)")
@@ -164,7 +168,7 @@ def main() -> int:
         for rep, mode, variant in [(r, m, v) for r in range(args.repeat) for m in args.modes for v in variants]:
             tag = f"{config.stem}-{law}-{1 / period:g}Hz-{mode}" + (f"-{variant}" if variant else "") + \
                 (f"-{rep + 1}" if args.repeat > 1 else "")
-            s = run_one(config, law, mode, args.duration, period, out / tag, variant)
+            s = run_one(config, law, mode, args.duration, period, out / tag, variant, args.cpu)
             s["variant"] = variant
             rows.append((tag, s))
             if s.get("page"):

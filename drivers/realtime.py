@@ -163,14 +163,30 @@ def sleep_until(deadline: float, poll) -> None:
         pass
 
 
+def stall_tolerance(period_s: float) -> float:
+    """The lateness of one turn of a node's loop beyond which it is the node's own stall
+    (StallMeter): 2 ms, or half the control period if that is shorter.
+
+    Why the period: a silence timeout is a few periods (the controller's sensor timeout is 3
+    DBC cycles, 3 ms at 1 kHz). With a fixed 2 ms, a pause of the whole machine of up to
+    2 ms beyond a 1 ms wait was left in the age entirely, and a 1 kHz controller woken from
+    one found its sensors 3 ms old: on 2026-12-24 (benchmarks/realtime_loop.py, pid tuned)
+    both nodes stalled together, the rig 2.3 ms and the controller 1.94 ms beyond their waits
+    (the rig's deadline grid skipped two periods), and the controller tripped "no valid
+    RIG_EncoderA for 3.1 ms" 45 us before the rig's next set, its own 1.94 ms not left out.
+    Half a period late is already a missed deadline, not scheduling jitter; at 200 Hz (the
+    fault suite's first runs) the tolerance stays 2 ms."""
+    return min(0.002, 0.5 * float(period_s))
+
+
 class StallMeter:
     """How long this node was provably not running: its own stalls (issue 6).
 
     A node's loop calls `waiting(timeout)` before each blocking wait and `tick(now)` after
     it and at the top of each turn. An interval between two ticks that lasted longer than
-    the waits asked for in it plus `tolerance_s` is a stall of this node (it was
-    descheduled: a vCPU taken by the hypervisor, a page fault, a disk write; measured here
-    up to 35 ms): the excess is added to `total`.
+    the waits asked for in it plus `tolerance_s` (stall_tolerance of the node's period) is
+    a stall of this node (it was descheduled: a vCPU taken by the hypervisor, a page fault,
+    a disk write; measured here up to 35 ms): the excess is added to `total`.
 
     Silence timeouts (the controller's sensor timeout, the rig's command watchdog) count
     only the time this node was running: `age(now, t, mark)` = (now - t) minus the stalls

@@ -20,7 +20,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from psfb_hil.drivers.realtime import StallMeter
+from psfb_hil.drivers.realtime import StallMeter, stall_tolerance
 from psfb_hil.drivers.codes import Fault
 from psfb_hil.models.jit import kernel, register_warmup
 from psfb_hil.models.validate import ConfigError, as_float, no_extra_keys
@@ -215,7 +215,7 @@ class Supervisor:
         self.fault_t: float | None = None          # monotonic time the fault latched
         self.fault_k: int | None = None
         self.safe_stop_t: float | None = None
-        self.stall = StallMeter()       # timeouts count only time this node ran (drivers/realtime.py)
+        self.stall = StallMeter(stall_tolerance(self.T))       # timeouts count only time this node ran (drivers/realtime.py)
         self.window_periods = max(1, int(round(settings.e2e_window_s / self.T)))
         self.safe_stop_periods = max(1, int(round(settings.safe_stop_s / self.T)))
         self._names = list(self.timeouts)

@@ -116,6 +116,30 @@ _FRAME_FIELDS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_fra
                  "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator")
 
 
+@pytest.mark.parametrize("config", ["tendon-2link-4motor", "tendon-2link-4motor-no-motor-encoders",
+                                    "tendon-2link-6tendon-fd"])
+def test_the_rigs_one_kernel_sensor_set_equals_its_step_by_step_path(config):
+    """virtual_rig/tendon_rig.py: the common period's sensor frames (tendon_sensor_set_k, one
+    kernel) equal the path a fault-injecting period takes (_cell_readings, then the codec's
+    sensor_messages), byte for byte, over 2 100 periods: three blocks of load-cell noise, the
+    first drawn in the first period of each path (the path once read the old, empty block)."""
+    from psfb_hil.hil.config import load_experiment
+    exp = load_experiment(config)
+    one, steps = exp.make_rig_core(), exp.make_rig_core()
+    for k in range(2100):
+        fused = one.sensor_frames()
+        noisy = steps._cell_readings()
+        _, q, th = steps._views()
+        if not steps.p.motor_encoders:
+            th = steps._no_motor_counts
+        ref = steps.codec.sensor_messages(k & 0xF, q, th, noisy)
+        assert [(f.arbitration_id, bytes(f.data)) for f in fused] == [(f.arbitration_id, bytes(f.data)) for f in ref]
+        one.k += 1
+        steps.k += 1
+        one.plant.x[0] += 1e-3                           # counts that move (same state in both)
+        steps.plant.x[0] += 1e-3
+
+
 @pytest.mark.parametrize("dbc", ["tendon_rig", "tendon_rig_fd"])
 @pytest.mark.parametrize("positional", [True, False])
 def test_period_frames_equal_the_dict_path_and_own_their_payload(dbc, positional, monkeypatch):

@@ -199,6 +199,37 @@ def test_own_stall_is_not_taken_for_a_silent_rig():
     # without a stall the same silence trips at once (test_stale_message_and_e2e_window)
 
 
+def test_a_1khz_controller_leaves_out_a_machine_pause_shorter_than_2ms():
+    """stall_tolerance: half the period at 1 kHz (0.5 ms), 2 ms from 250 Hz down. The case
+    measured on 2026-12-24 (docs/safety.md §5a): the last RIG_EncoderA at t, the whole machine
+    paused inside the controller's 1 ms receive, which returned 2.94 ms later; with the fixed
+    2 ms tolerance the 1.94 ms were not left out and the 3 ms timeout tripped at 3.01 ms, 45 us
+    before the rig's next set. A silence while the controller runs on time still trips at 3 ms."""
+    from psfb_hil.drivers.realtime import stall_tolerance
+    assert stall_tolerance(0.001) == 0.0005 and stall_tolerance(0.0005) == 0.00025
+    assert stall_tolerance(0.004) == stall_tolerance(0.005) == 0.002
+    s = Supervisor(SupervisionSettings(), Limits(position_range=[(-3, 3)]), 0.001,
+                   {"A": 0.001}, timeouts_active=True)                       # 3 ms timeout
+    assert s.stall.tol == 0.0005
+    t = 5.000
+    s.stall.tick(t)
+    s.frame("A", "ok", 0, t, 0)
+    s.stall.waiting(0.00007)                             # until the next set, 70 us
+    t += 0.00007
+    s.stall.tick(t)
+    s.stall.waiting(0.001)
+    t += 0.00294                                         # the pause, inside the 1 ms receive
+    s.stall.tick(t)
+    s.check_timeouts(t + 0.00001, 3)                     # 3.02 ms since A, 1.94 ms of them stalled
+    assert not s.faulted and s.stall.total == pytest.approx(0.00194 - 0.0005)
+    for _ in range(3):                                   # A stays silent, the controller on time
+        s.stall.waiting(0.001)
+        t += 0.001
+        s.stall.tick(t)
+        s.check_timeouts(t, 4)
+    assert s.fault == "sensor_timeout" and "A for 3." in s.reason
+
+
 def test_rig_watchdog_leaves_out_the_rigs_own_stall():
     core = load_experiment("maglev-zd1").make_rig_core()
     t = [10.0]
@@ -209,12 +240,14 @@ def test_rig_watchdog_leaves_out_the_rigs_own_stall():
     t[0] += 0.040                                          # the rig paused 39 ms inside a 1 ms receive
     core.stall.tick(t[0])
     core.check_watchdog()
-    assert not core.watchdog_tripped                       # 40 ms, 37 of them its own stall
+    assert core.stall.tol == 0.0005                        # 1 kHz: stall_tolerance, half a period
+    assert not core.watchdog_tripped                       # 40 ms, 38.5 of them its own stall
+    assert core.stall.total == pytest.approx(0.040 - 0.001 - 0.0005)
     for _ in range(20):
         core.stall.waiting(0.001)
         t[0] += 0.001
         core.stall.tick(t[0])
-    core.check_watchdog()                                  # 3 + 20 ms running with no command
+    core.check_watchdog()                                  # 1.5 + 20 ms running with no command
     assert core.watchdog_tripped and core.watchdog_trip_t == t[0]
     assert core.summary()["own_stalls"]["stalls"] == 1
 

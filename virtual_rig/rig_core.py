@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from psfb_hil.drivers.canio import new_transport_counts, transport_summary
-from psfb_hil.drivers.realtime import StallMeter
+from psfb_hil.drivers.realtime import StallMeter, stall_tolerance
 from psfb_hil.drivers.frames import FRAME_CLASSES, FrameClassifier
 from psfb_hil.drivers.codes import RigState
 from psfb_hil.models.errors import ConfigError
@@ -89,7 +89,7 @@ class RigCoreBase(abc.ABC):
         # consecutive periods without the period's command
         self.clock: Callable[[], float] | None = None
         self.last_command_t: float | None = None
-        self.stall = StallMeter()                 # the watchdog counts only time this rig ran
+        self.stall = StallMeter(stall_tolerance(self.T))  # the watchdog counts only time this rig ran
         self._last_command_mark = 0.0
         self.watchdog_trip_t: float | None = None
         self.watchdog_trip_times: list = []

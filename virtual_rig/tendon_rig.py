@@ -148,7 +148,8 @@ class TendonRigCore(RigCoreBase):
 
     def _cell_readings(self) -> np.ndarray:
         """Tensions at t_k plus this period's load-cell noise (one row of the generator's block)."""
-        z = self._noise[self._noise_index()]
+        row = self._noise_index()                # first: it may draw a new block into self._noise
+        z = self._noise[row]
         pl = self.plant
         tendon_sensor_k(self._xv[0], pl.n, pl.par, self._fbuf, z)
         return self._noisy
