@@ -74,28 +74,33 @@ def rx_frame(mi, data, lay, flt, glob, st, cnt, ast, sup_slot, si, sf, now, k, m
 
 
 @kernel
-def tendon_set(st, chan, unw, wire_bits, fpar, rec, sat, r, n, m, measure, k, amps_on, slack, lp):
+def tendon_set(st, chan, unw, wire_bits, fpar, row, sat, measure, k, amps_on, slack, lp):
     """A complete tendon sensor set: channels of the classifier's last accepted values
-    (drivers/tendon_rig.py sensor_values) into results row r (REC_COLUMNS), then, if
-    `measure`, the supervisor's limits (sup_measure: its code, 0 = fine)."""
+    (drivers/tendon_rig.py sensor_values) into `row` (REC_COLUMNS: 1 + 3n + 4m floats) and the
+    saturation flags `sat` (m), then, if `measure`, the supervisor's limits (sup_measure: its
+    code, 0 = fine). The core passes its period row (TendonControllerCore._cur), which its
+    measurement's arrays are views of."""
     ms = (st.shape[1] - ck.ST_VALS) // 4
     vals = st[:, ck.ST_VALS + ms:ck.ST_VALS + 2 * ms]
-    row = rec[r]
+    m = sat.shape[0]
+    n = (row.shape[0] - 1 - 4 * m) // 3
     q = row[1:1 + n]
     ten = row[1 + 3 * n + m:1 + 3 * n + 2 * m]
-    sensor_values(vals, chan, unw, wire_bits, fpar, q, row[1 + 3 * n:1 + 3 * n + m], ten, sat[r])
+    sensor_values(vals, chan, unw, wire_bits, fpar, q, row[1 + 3 * n:1 + 3 * n + m], ten, sat)
     if measure:
         return sup_measure(k, ten, q, amps_on, slack, lp)
     return 0
 
 
 @kernel
-def tendon_answer(tau_req, check, t, rec, r, n, fb, ft, ib, it, pack, counter, out, use_traj, tb, tt, power):
-    """The period's answer into results row r: 1 (nothing done) if `check` and the law's torques
-    are not all finite; else set-point codes and the torque the amplifier will produce
-    (command_codes_kernel), the command frames packed into out (if `pack`: pack_channels'
-    result, 0 = ok, is returned), t, q_d (the trajectory kernel on the Trajectory's pack, as the
-    laws evaluate it, if use_traj), e = q_d - q, tau_requested.
+def tendon_answer(tau_req, check, t, row, sat, rec, rsat, r, fb, ft, ib, it, pack, counter, out, use_traj, tb, tt,
+                  power):
+    """The period's answer into its row (tendon_set's `row`, `sat`), then the row recorded as
+    results row r (rec[r], rsat[r]): 1 (nothing done, nothing recorded) if `check` and the
+    law's torques are not all finite; else set-point codes and the torque the amplifier will
+    produce (command_codes_kernel), the command frames packed into out (if `pack`:
+    pack_channels' result, 0 = ok, is returned), t, q_d (the trajectory kernel on the
+    Trajectory's pack, as the laws evaluate it, if use_traj), e = q_d - q, tau_requested.
 
     The arrays come as two packs (models/jit.Pack: one argument each instead of one per array):
     floats (fb, ft) = [apar, m + n scratch], ints (ib, it) = [command chan, raw, message
@@ -106,7 +111,7 @@ def tendon_answer(tau_req, check, t, rec, r, n, fb, ft, ib, it, pack, counter, o
     chan, raw, msgs = mat(ib, it, 0), mat(ib, it, 1), vec(ib, it, 2)
     lay, glob, codes, clamp_counts = cube(ib, it, 3), vec(ib, it, 4), vec(ib, it, 5), vec(ib, it, 6)
     m = tau_req.shape[0]
-    row = rec[r]
+    n = (row.shape[0] - 1 - 4 * m) // 3
     currents = work[:m]
     command_codes_kernel(tau_req, apar, currents, codes, row[1 + 3 * n + 2 * m:1 + 3 * n + 3 * m], clamp_counts)
     err = 0
@@ -121,6 +126,11 @@ def tendon_answer(tau_req, check, t, rec, r, n, fb, ft, ib, it, pack, counter, o
             row[1 + 2 * n + j] = qd_rows[0, j] - row[1 + j]
     for i in range(m):
         row[1 + 3 * n + 3 * m + i] = tau_req[i]
+    dst, dsat = rec[r], rsat[r]
+    for i in range(row.shape[0]):
+        dst[i] = row[i]
+    for i in range(m):
+        dsat[i] = sat[i]
     return 2 if err != 0 else 0
 
 
@@ -460,6 +470,14 @@ class TendonControllerCore(ControllerCoreBase):
         self._width = c
         self._rec = np.zeros((0, c))
         self._sat = np.zeros((0, m), dtype=bool)
+        # the period's row and flags (tendon_set writes them, tendon_answer records them as a
+        # results row), and the one measurement the law is given, its arrays views of that row:
+        # a period builds no measurement object and no views (issue 16)
+        self._cur = np.zeros(c)
+        self._cur_sat = np.zeros(m, dtype=bool)
+        cur = self._cur
+        self._meas = TendonMeasurement(t=0.0, q=cur[1:1 + n], theta=cur[1 + 3 * n:1 + 3 * n + m],
+                                       tension=cur[1 + 3 * n + m:1 + 3 * n + 2 * m], saturated=self._cur_sat)
         self._tau_zero = np.zeros(m)
         # tendon_answer's arrays as two packs; codes and clamp counts are views of the int one
         fp = Pack([codec.apar, np.zeros(m + n)])
@@ -498,20 +516,17 @@ class TendonControllerCore(ControllerCoreBase):
     def _convert(self, k: int, measure: bool, now: float) -> None:
         c, sup = self.codec, self.sup
         self._mcode = tendon_set(self.classifier.st, c.value_chan, self.assembler.unw, c.encoder.wire_bits, c.fpar,
-                                 self._rec, self._sat, self._row, self.n, self.m, measure, k, self._amps_on,
+                                 self._cur, self._cur_sat, measure, k, self._amps_on,
                                  sup._slack, sup._lp)          # >= m timers (slack_timers in __init__)
 
     def _period(self, counter: int, now: float):
-        r, n, m = self._row, self.n, self.m
-        row = self._rec[r]
-        q, tension = row[1:1 + n], row[1 + 3 * n + m:1 + 3 * n + 2 * m]
+        meas = self._meas
         t = self.k * self.T
         if self._mcode:
-            self.sup.measurement_result(self._mcode, self.k, now, tension, q)
+            self.sup.measurement_result(self._mcode, self.k, now, meas.tension, meas.q)
             if self.sup.faulted:
                 return None
-        meas = TendonMeasurement(t=t, q=q, theta=row[1 + 3 * n:1 + 3 * n + m], tension=tension,
-                                 saturated=self._sat[r])
+        meas.t = t
         if self.k == 0:
             self.law.reset(meas)
         cmd = self.law.step(t, meas)
@@ -536,8 +551,8 @@ class TendonControllerCore(ControllerCoreBase):
         if not ta:
             ta = self._no_traj
         # the torque the amplifier will really produce: the set-point code's current
-        res = tendon_answer(tau_req, check, t, self._rec, r, self.n, self._fb, self._ft, self._ib, self._it,
-                            self._pack, counter, c.command_out, use_traj, *ta)
+        res = tendon_answer(tau_req, check, t, self._cur, self._cur_sat, self._rec, self._sat, r, self._fb, self._ft,
+                            self._ib, self._it, self._pack, counter, c.command_out, use_traj, *ta)
         if res == 1:
             self.sup.output_failed(tau_req, now, self.k)
             return None
@@ -600,15 +615,15 @@ def _warm_up() -> None:
     rx_frame(-1, bytearray(8), clf.lay, clf.flt, clf.glob, clf.st, clf.cnt, asm.st, slots, sup._si, sup._sf, 0.0, 0,
              0.0)
     rec, sat = np.zeros((2, 1 + 3 * 2 + 4 * 4)), np.zeros((2, 4), dtype=bool)
-    tendon_set(clf.st, codec.value_chan, asm.unw, codec.encoder.wire_bits, codec.fpar, rec, sat, 0, 2, 4, True, 0,
+    tendon_set(clf.st, codec.value_chan, asm.unw, codec.encoder.wire_bits, codec.fpar, rec[1], sat[1], True, 0,
                True, sup.slack_timers(4), sup._lp)
     tr = Trajectory([SineRamp(0.5, 1.0, 1.0, 3), SineRamp(0.5, 1.5, 1.0, 3)])
     fp = Pack([codec.apar, np.zeros(6)])
     ip = Pack([codec.command_chan, codec.command_raw, codec.command_mi, codec.frames.cdb.lay, codec.frames.cdb.glob,
                np.zeros(4), np.zeros(4)], dtype=np.int64)
     for check, use in ((True, True), (False, False)):
-        tendon_answer(np.zeros(4), check, 0.0, rec, 0, 2, fp.buf, fp.tab, ip.buf, ip.tab, True, 1, codec.command_out,
-                      use, tr.tb, tr.tt, tr.power)
+        tendon_answer(np.zeros(4), check, 0.0, rec[1], sat[1], rec, sat, 0, fp.buf, fp.tab, ip.buf, ip.tab, True, 1,
+                      codec.command_out, use, tr.tb, tr.tt, tr.power)
 
 
 register_warmup("controller core", _warm_up)

@@ -166,3 +166,59 @@ def test_both_loops_reserve_the_runs_results_before_they_start():
     # the size it states: 23 float columns, 4 saturation flags and the 3 stamps a row
     assert core.row_bytes() == 23 * 8 + 4 * 1 + 3 * 8
     assert f"({(10 ** 15 + 1001) * 212 / 1e6:.0f} MB)" in str(err.value)
+
+
+def _lockstep(exp, spy=None, duplicate_at=None):
+    """run_offline's loop, with an optional spy on the law's step and, in period
+    `duplicate_at`, the period's sensor frames handed to the controller a second time
+    (after its answer)."""
+    from psfb_hil.hil.offline import make_cores, n_periods
+    rig, ctrl = make_cores(exp)
+    if spy is not None:
+        step = ctrl.law.step
+        ctrl.law.step = lambda t, meas: spy(t, meas) or step(t, meas)
+    rig.handle(ctrl.enable_frame(True))
+    ctrl.sup.armed()
+    for k in range(n_periods(exp)):
+        frames = rig.sensor_frames()
+        for f in frames:
+            for reply in ctrl.handle(f):
+                rig.handle(reply)
+        if k == duplicate_at:
+            for f in frames:
+                assert ctrl.handle(f) == []
+        rig.advance()
+    return rig, ctrl
+
+
+def test_the_law_is_given_one_measurement_whose_values_are_each_periods_recorded_row():
+    """Issue 16 (no per-period objects): the controller core gives its law the same
+    TendonMeasurement every period, its arrays views of the core's period row; that row is
+    recorded as the period's results row after the answer. The values the law saw must be
+    the recorded ones, period by period, and a period's frames received again (E2E:
+    "repeated", not used) must leave the record as it was."""
+    exp = load_experiment(CONFIG).with_overrides(controller="psfb", duration=0.3)
+    seen, ids = [], set()
+
+    def spy(t, meas):
+        ids.add(id(meas))
+        seen.append(np.concatenate([[t, meas.t], meas.q, meas.theta, meas.tension, meas.saturated]))
+
+    _, ctrl = _lockstep(exp, spy)
+    res, n = ctrl.results(), ctrl.n
+    seen = np.array(seen)
+    assert len(ids) == 1 and len(seen) == len(res["t"]) == 300
+    np.testing.assert_array_equal(seen[:, 0], res["t"])
+    np.testing.assert_array_equal(seen[:, 1], res["t"])
+    np.testing.assert_array_equal(seen[:, 2:2 + n], res["q"])
+    np.testing.assert_array_equal(seen[:, 2 + n:6 + n], res["theta"])
+    np.testing.assert_array_equal(seen[:, 6 + n:10 + n], res["tension"])
+    np.testing.assert_array_equal(seen[:, 10 + n:].astype(bool), ctrl._sat[:300])
+    assert np.all(res["tension"] > 0) and np.ptp(res["q"][:, 0]) > 0       # real values, not zeros
+    # period 100's frames again: classified repeated, not answered, the recorded rows unchanged
+    _, dup = _lockstep(exp, duplicate_at=100)
+    assert dup.classifier.summary()["classes"]["repeated"] == 3 and dup.sup.state == "RUNNING"
+    assert ctrl.classifier.summary()["classes"]["repeated"] == 0
+    d = dup.results()
+    for key in ("t", "q", "q_d", "e", "theta", "tension", "tau", "tau_requested"):
+        np.testing.assert_array_equal(d[key], res[key], err_msg=key)

@@ -154,6 +154,12 @@ class TendonRigCore(RigCoreBase):
         tendon_sensor_k(self._xv[0], pl.n, pl.par, self._fbuf, z)
         return self._noisy
 
+    def _sensor_angles(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, theta) the encoder frames carry: theta is 0 counts on a rig without motor
+        encoders (TendonRigParams.motor_encoders)."""
+        _, q, th = self._views()
+        return q, (th if self.p.motor_encoders else self._no_motor_counts)
+
     def sensor_frames(self):
         inj, c = self.injector, self.codec
         if not inj and c.compiled:
@@ -163,13 +169,9 @@ class TendonRigCore(RigCoreBase):
                                     c.fpar, c._sb, c._stab, c.encoder.wire_bits, self.k & 0xF, c.sensor_out)
             if s == 0:
                 return frames_from(c._sensor_specs, c.channel)
-            _, q, th = self._views()
-            return c.sensor_frames_after(s, self.k & 0xF, q, th if self.p.motor_encoders else self._no_motor_counts,
-                                         self._noisy)
+            return c.sensor_frames_after(s, self.k & 0xF, *self._sensor_angles(), self._noisy)
         noisy = self._cell_readings()
-        x, q, th = self._views()
-        if not self.p.motor_encoders:
-            th = self._no_motor_counts               # the frames carry 0 counts (TendonRigParams)
+        q, th = self._sensor_angles()
         if not inj:
             return c.sensor_messages(self.k & 0xF, q, th, noisy)
         self.inject_period()
