@@ -384,6 +384,14 @@ class FrameSet:
         return codec.decode(data)
 
 
+def _adopt(old: np.ndarray, new: np.ndarray, what: str) -> None:
+    """A state array taken over by `use_state` must be an equal C-contiguous int64 copy (the
+    kernels are compiled for that type; the state so far is kept)."""
+    if (new.dtype != old.dtype or new.shape != old.shape or not new.flags.c_contiguous
+            or not np.array_equal(new, old)):
+        raise ValueError(f"{what}: the new array is not an equal C-contiguous {old.dtype} {old.shape} copy")
+
+
 _STATUS = ("ok", "crc", "dlc")
 A_MASK, A_PENDING, A_FULL, A_OK = 0, 1, 2, 3          # SetAssembler.st; A_OK + status: counts
 A_INCOMPLETE = A_OK + 3
@@ -437,6 +445,12 @@ class SetAssembler:
     def bind(self, classifier: "FrameClassifier") -> None:
         """Read the values of a complete set from the classifier's last accepted frames."""
         self.vals = classifier.last_values
+
+    def use_state(self, st: np.ndarray) -> None:
+        """Keep the state in `st` from now on: an equal int64 array (a controller core's
+        models/jit.Pack view, so that its frame kernel takes the state in one pack)."""
+        _adopt(self.st, st, "set assembler state")
+        self.st = st
 
     @property
     def mask(self) -> int:
@@ -525,6 +539,17 @@ class FrameClassifier:
         for c in self._fallback:
             self.st[c.mi, ck.ST_PRE] = 1
         self._first: list[tuple[int, int]] = []            # (message, class) in order of first occurrence
+
+    def use_state(self, st: np.ndarray, cnt: np.ndarray) -> None:
+        """Keep the state in `st` and the counts in `cnt` from now on: equal int64 arrays (a
+        controller core's models/jit.Pack views, so that its frame kernel takes them in one
+        pack); `values` and `last_values` become views of the new `st`."""
+        _adopt(self.st, st, "classifier state")
+        _adopt(self.cnt, cnt, "classifier counts")
+        ms = self.frames.cdb.maxsig
+        self.st, self.cnt = st, cnt
+        self.values = st[:, ck.ST_VALS:ck.ST_VALS + ms]
+        self.last_values = st[:, ck.ST_VALS + ms:ck.ST_VALS + 2 * ms]
 
     @property
     def counts(self) -> dict:

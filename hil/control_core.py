@@ -34,12 +34,18 @@ _R_ATTENTION = R_CLASS | R_FIRST | R_COMPLETE
 
 
 @kernel
-def rx_frame(mi, data, lay, flt, glob, st, cnt, ast, sup_slot, si, sf, now, k, mark):
+def rx_frame(mi, data, ib, it, flt, si, sf, now, k, mark):
     """One received frame in one call: E2E classification (codec_kernels.classify), the
     supervisor's part (hil/supervisor.py sup_frame: last-ok time, E2E error window) and the
     sensor-set assembly (drivers/frames.py SetAssembler on its state array `ast`: crc/dlc
     counted, an ok frame fed with its alive counter, which goes to ast[A_COUNTER]; the frame's
-    error count to ast[A_BAD]). mi: message index, -1 for an unknown (or ignored) id."""
+    error count to ast[A_BAD]). mi: message index, -1 for an unknown (or ignored) id.
+
+    The int arrays come as one models/jit.Pack (ib, it; ControllerCoreBase._rx_pack): the
+    DBC's lay and glob, the classifier's st and cnt, the assembler's ast, the supervisor's
+    slot of each message; the classifier and the assembler keep their state in its views."""
+    lay, glob, st, cnt = cube(ib, it, 0), vec(ib, it, 1), mat(ib, it, 2), vec(ib, it, 3)
+    ast, sup_slot = vec(ib, it, 4), vec(ib, it, 5)
     first = 0
     if mi < 0:
         cnt[ck.C_UNKNOWN] += 1
@@ -186,8 +192,7 @@ class ControllerCoreBase(abc.ABC):
         fs = codec.frames
         self.assembler.bind(self.classifier)
         self._names = [c.name for c in fs.by_index]
-        self._ast = self.assembler.st
-        self._sup_slot = np.array([self.sup.slot(c.name) for c in fs.by_index], dtype=np.int64)
+        self._rx_pack(np.array([self.sup.slot(c.name) for c in fs.by_index], dtype=np.int64))
         self._counter_col = [c.signal_index.get("Counter", -1) for c in fs.by_index]
         rs = fs["RIG_Status"]
         self._rig_status_mi = rs.mi
@@ -201,6 +206,17 @@ class ControllerCoreBase(abc.ABC):
         self._cap = 0                     # rows the record (and self._stamps) has room for
         # one kernel per frame (rx_frame) unless some message is on the cantools path
         self._fast = not self.classifier._fallback
+
+    def _rx_pack(self, sup_slot: np.ndarray) -> None:
+        """rx_frame's int arrays in one Pack (two arguments instead of six, per frame): the
+        classifier and the assembler keep their state in its views from now on."""
+        clf, asm = self.classifier, self.assembler
+        p = Pack([clf.lay, clf.glob, clf.st, clf.cnt, asm.st, sup_slot], dtype=np.int64)
+        self._rb, self._rt = p.buf, p.tab
+        clf.use_state(p.views[2], p.views[3])
+        asm.use_state(p.views[4])
+        asm.bind(clf)
+        self._ast, self._sup_slot = asm.st, p.views[5]
 
     @property
     def rig_done(self) -> bool:
@@ -249,8 +265,7 @@ class ControllerCoreBase(abc.ABC):
         clf, sup = self.classifier, self.sup
         if self._fast:
             mi = clf.index.get(msg.arbitration_id, -1)
-            r = rx_frame(mi, msg.data, clf.lay, clf.flt, clf.glob, clf.st, clf.cnt, self._ast, self._sup_slot,
-                         sup._si, sup._sf, now, k0, sup.stall.total)
+            r = rx_frame(mi, msg.data, self._rb, self._rt, clf.flt, sup._si, sup._sf, now, k0, sup.stall.total)
             # the common case in one test: an ok frame of a set not yet complete, not the rig's
             # status, not the first of its class, the E2E window within its limit (total <=
             # e2e_max_errors and not -2, the ring full: R_TOTAL field 1 .. e2e_max_errors + 2;
@@ -607,13 +622,12 @@ def _warm_up() -> None:
     sup = Supervisor(SupervisionSettings(), Limits(position_range=[(-1.0, 1.0)] * 2), 0.001,
                      sensor_cycles(codec, 0.001), timeouts_active=True)
     slots = np.array([sup.slot(c.name) for c in codec.frames.by_index], dtype=np.int64)
+    p = Pack([clf.lay, clf.glob, clf.st, clf.cnt, asm.st, slots], dtype=np.int64)
     for j, f in enumerate(codec.sensor_messages(1, np.zeros(2), np.zeros(4), np.ones(4))):
         mi = codec.frames.by_id[f.arbitration_id].mi
         data = f.data if j % 2 == 0 else bytes(f.data)
-        rx_frame(mi, data, clf.lay, clf.flt, clf.glob, clf.st, clf.cnt, asm.st, slots, sup._si, sup._sf, 0.0, 0,
-                 0.0)
-    rx_frame(-1, bytearray(8), clf.lay, clf.flt, clf.glob, clf.st, clf.cnt, asm.st, slots, sup._si, sup._sf, 0.0, 0,
-             0.0)
+        rx_frame(mi, data, p.buf, p.tab, clf.flt, sup._si, sup._sf, 0.0, 0, 0.0)
+    rx_frame(-1, bytearray(8), p.buf, p.tab, clf.flt, sup._si, sup._sf, 0.0, 0, 0.0)
     rec, sat = np.zeros((2, 1 + 3 * 2 + 4 * 4)), np.zeros((2, 4), dtype=bool)
     tendon_set(clf.st, codec.value_chan, asm.unw, codec.encoder.wire_bits, codec.fpar, rec[1], sat[1], True, 0,
                True, sup.slack_timers(4), sup._lp)

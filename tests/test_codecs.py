@@ -243,3 +243,24 @@ def test_compiled_codec_equals_cantools_bit_for_bit(dbc, name):
         cls, d = FrameClassifier(fs).classify(codec.frame_id, payload)
         assert d.values == dec.values
     check()
+
+
+def test_the_controller_cores_frame_state_lives_in_its_one_pack():
+    """rx_frame takes the DBC layout, the classifier's state and counts, the assembler's state
+    and the supervisor's slots as one models/jit.Pack; the classifier and the assembler must
+    then read and write those very arrays (a copy would leave their counts at 0), and an
+    array that is not an equal int64 copy is refused with one clear error."""
+    from psfb_hil.drivers.frames import FrameClassifier
+    from psfb_hil.hil.config import load_experiment
+    from psfb_hil.hil.offline import run_offline
+    from conftest import CONFIG
+    _, ctrl = run_offline(load_experiment(CONFIG).with_overrides(controller="pid", duration=0.05))
+    clf, asm = ctrl.classifier, ctrl.assembler
+    for a in (clf.st, clf.cnt, clf.values, clf.last_values, asm.st, asm.vals, ctrl._sup_slot):
+        assert np.shares_memory(a, ctrl._rb)
+    assert clf.counts["ok"] == 150 and asm.counts["ok"] == 150          # 3 frames a period, 50 periods
+    fresh = FrameClassifier(ctrl.codec.frames)
+    with pytest.raises(ValueError, match="classifier state: the new array is not an equal"):
+        fresh.use_state(np.zeros_like(fresh.st) + 1, fresh.cnt.copy())
+    with pytest.raises(ValueError, match="classifier counts"):
+        fresh.use_state(fresh.st.copy(), fresh.cnt.astype(float))
