@@ -252,6 +252,98 @@ def test_rig_watchdog_leaves_out_the_rigs_own_stall():
     assert core.summary()["own_stalls"]["stalls"] == 1
 
 
+def test_rig_applies_a_command_set_only_when_all_its_messages_carry_one_counter():
+    """The 6-tendon rig's command set is two messages (CTRL_AmpCommandA, B) with one alive
+    counter (virtual_rig/rig_core.py rig_rx). A set applies when its last message arrives, in
+    either order, with exactly the codes the controller sent; a message of another counter
+    starts a new set; a set completed late (lock-step: the previous period's) is stale and
+    changes nothing."""
+    exp = load_experiment("tendon-2link-6tendon")
+    rig, ctrl = exp.make_rig_core(), exp.make_controller_core()
+    rig.handle(ctrl.enable_frame(True))
+    ctrl.sup.armed()
+
+    def answers():
+        return [r for f in rig.sensor_frames() for r in ctrl.handle(f)]
+
+    for _ in range(50):
+        assert [rig.handle(r) for r in answers()] == [False, True]
+        assert np.array_equal(rig.latest, ctrl._codes)
+        rig.advance()
+    assert rig.missed == 0 and np.any(rig.latest != 0)
+    a, b = answers()                          # period 50: B is held back
+    held = rig.latest.copy()
+    assert not rig.handle(a)
+    rig.advance()
+    assert rig.missed == 1
+    a2, b2 = answers()                        # period 51
+    assert not rig.handle(b)                  # completes period 50's set: stale, not applied
+    assert rig.counts["stale_command"] == 1 and np.array_equal(rig.latest, held)
+    assert not rig.handle(a2) and rig.handle(b2)
+    assert np.array_equal(rig.latest, ctrl._codes) and not np.array_equal(rig.latest, held)
+    rig.advance()
+    a3, b3 = answers()                        # period 52, in the other order
+    assert not rig.handle(b3) and rig.handle(a3) and np.array_equal(rig.latest, ctrl._codes)
+    rig.advance()
+    a4, b4 = answers()                        # period 53: A of 53, B of 52 again, then B of 53
+    assert not rig.handle(a4) and not rig.handle(b3)    # b3 again: E2E "repeated", not part of any set
+    assert rig.classifier.counts["repeated"] == 1
+    assert rig.handle(b4) and np.array_equal(rig.latest, ctrl._codes)     # 53's set was not broken by it
+    assert rig.missed == 0 and rig.counts["stale_command"] == 1
+    rig.advance()
+    a5, _ = answers()                         # period 54: only A arrives
+    assert not rig.handle(a5)
+    rig.advance()
+    a6, b6 = answers()                        # period 55: B of 55 must not complete 54's A
+    assert not rig.handle(b6) and rig.missed == 1
+    assert rig.handle(a6) and np.array_equal(rig.latest, ctrl._codes) and rig.counts["stale_command"] == 1
+
+
+def test_a_late_or_stale_answer_loads_no_kernel_in_the_rigs_loop():
+    """warm_experiment (hil/kernels.py) runs the node's experiment before its loop so that no
+    kernel is first called (compiled, or loaded from the cache: ~3 ms) inside it. A kernel
+    called only when an answer comes late escaped that once (gather_codes, 2026-12-25): the
+    first late answer of every run stalled the rig 3-6 ms and hil faults at 1 kHz met 4 of 80
+    attempts. In a fresh process, after warm_experiment, late and stale answers on a clock
+    must leave the number of loaded kernel specialisations unchanged."""
+    code = """
+import time, numpy as np
+from psfb_hil.hil.config import load_experiment
+from psfb_hil.hil.kernels import ensure_compiled, warm_experiment
+from psfb_hil.models.jit import _compiled_signatures
+ensure_compiled(quiet=True)
+exp = load_experiment("faults-tendon-1khz")
+warm_experiment(exp)
+rig, ctrl = exp.make_rig_core(), exp.make_controller_core()
+before = _compiled_signatures()
+t = [10.0]
+rig.clock = lambda: t[0]
+rig.handle(ctrl.enable_frame(True))
+ctrl.sup.armed()
+def answers():
+    return [r for f in rig.sensor_frames() for r in ctrl.handle(f)]
+def boundary():
+    rig.integrate(); t[0] += 0.001; rig.close_period()
+for _ in range(5):
+    for r in answers():
+        rig.handle(r)
+    boundary()
+late = answers(); boundary()
+for r in late:
+    rig.handle(r)
+boundary()
+old = answers(); boundary(); boundary()
+for r in old:
+    rig.handle(r)
+print(rig.counts["late_command"], rig.counts["stale_command"], _compiled_signatures() - before)
+"""
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    late, stale, loaded = (int(v) for v in r.stdout.split()[-3:])
+    assert (late, stale) == (1, 1)
+    assert loaded == 0, f"{loaded} kernel specialisations first loaded inside the loop"
+
+
 def test_rig_applies_an_answer_one_period_late_and_drops_older_ones():
     """Real-time order: the answer to period k-1's sensors arriving in period k is the newest
     command and is applied from the next boundary (counted late_command, the period still

@@ -21,18 +21,77 @@ from psfb_hil.drivers.realtime import StallMeter, stall_tolerance
 from psfb_hil.drivers.frames import FRAME_CLASSES, FrameClassifier
 from psfb_hil.drivers.codes import RigState
 from psfb_hil.models.errors import ConfigError
-from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.drivers import codec_kernels as ck
+from psfb_hil.models.jit import Pack, cube, kernel, mat, register_warmup, vec
 from psfb_hil.virtual_rig.injection import RigInjector
 
 RIG_STATES = {s.name: int(s) for s in RigState}            # RIG_Status.State by name (drivers/codes.py)
 
 
+# rig_rx's state (RigCoreBase._rs, int64): the command set being collected (mask of its
+# messages, their alive counter or -1, the full mask), then per message index its command slot
+# (-1: not a command message) and the column of its Counter signal
+RS_MASK, RS_COUNTER, RS_FULL, RS_SLOT = 0, 1, 2, 3
+# rig_rx's result: class | RX_FIRST | RX_SET (it completed a command set) | RX_NOW (that set's
+# counter is this period's) | RX_LATE (the previous period's, taken late) | the set's counter
+# << RX_CTR; with RX_NOW or RX_LATE its codes are in `latest`
+RX_CLASS, RX_FIRST, RX_SET, RX_NOW, RX_LATE, RX_CTR = 15, 16, 32, 64, 128, 8
+
+
 @kernel
-def gather_codes(vals, rows, cols, out):
-    """out[i] = vals[rows[i], cols[i]]: the set-point codes of a complete command set from a
-    classifier's rows of raw values (what codec.command_codes_into does, one call)."""
-    for i in range(out.shape[0]):
-        out[i] = vals[rows[i], cols[i]]
+def rig_rx(mi, data, pre, ib, it, flt, k, late_ok, latest):
+    """One received frame of the rig in one call: E2E classification (codec_kernels.classify;
+    or `pre` >= 0, the class the cantools path gave), then, for an ok frame of a command
+    message, the command set's accounting (a frame of another counter starts a new set) and,
+    when the set is complete, its set-point codes gathered into `latest` if its counter is
+    period k's (RX_NOW) or, with `late_ok` (real time, no command of period k yet), period
+    k-1's (RX_LATE: RigCoreBase.handle says why). mi: message index, -1 for an unknown id.
+    Both cases are in this one kernel so that the late case loads no kernel of its own in
+    the loop (a first call, even from the cache, stalls the rig by ~3 ms: measured, hil faults).
+
+    The int arrays come as one models/jit.Pack (built in RigCoreBase.__init__): the DBC's lay
+    and glob, the classifier's st and cnt, the set state rs (RS_*), the rows and columns of
+    each axis's code in the classifier's last accepted values."""
+    lay, glob, st, cnt = cube(ib, it, 0), vec(ib, it, 1), mat(ib, it, 2), vec(ib, it, 3)
+    rs, rows, cols = vec(ib, it, 4), vec(ib, it, 5), vec(ib, it, 6)
+    if pre >= 0:
+        cls = pre
+    elif mi < 0:
+        cnt[ck.C_UNKNOWN] += 1
+        return ck.C_UNKNOWN
+    else:
+        cls = ck.classify(mi, data, lay, flt, glob, st, cnt)
+    out = 0
+    if cls >= ck.FIRST:
+        cls -= ck.FIRST
+        out = RX_FIRST
+    out |= cls
+    if cls != ck.C_OK or mi < 0:
+        return out
+    nm = st.shape[0]
+    slot = rs[RS_SLOT + mi]
+    if slot < 0:
+        return out
+    counter = st[mi, ck.ST_VALS + rs[RS_SLOT + nm + mi]]
+    if rs[RS_COUNTER] >= 0 and counter != rs[RS_COUNTER]:
+        rs[RS_MASK] = 0
+    rs[RS_COUNTER] = counter
+    rs[RS_MASK] |= 1 << slot
+    if rs[RS_MASK] != rs[RS_FULL]:
+        return out
+    rs[RS_MASK] = 0
+    rs[RS_COUNTER] = -1
+    out |= RX_SET | (counter << RX_CTR)
+    if counter == (k & 0xF):
+        out |= RX_NOW
+    elif late_ok and counter == ((k - 1) & 0xF):
+        out |= RX_LATE
+    else:
+        return out
+    ms = (st.shape[1] - ck.ST_VALS) // 4
+    for i in range(latest.shape[0]):
+        latest[i] = st[rows[i], ck.ST_VALS + ms + cols[i]]
+    return out
 
 
 class RecordRows:
@@ -118,10 +177,12 @@ class RigCoreBase(abc.ABC):
         self._clear_col = en.signal_index["ClearFault"]
         cs = fs["CTRL_Status"]
         self._ctrl_status_mi, self._ctrl_state_col = cs.mi, cs.signal_index["State"]
-        self._cmd_slot = {fs[name].mi: i for i, name in enumerate(codec.layout.command_messages)}
-        self._cmd_full = (1 << len(self._cmd_slot)) - 1
-        self._cmd_mask = 0
-        self._cmd_counter_col = {fs[name].mi: fs[name].signal_index["Counter"] for name in codec.layout.command_messages}
+        nm = len(fs.by_index)
+        rs = np.full(RS_SLOT + 2 * nm, -1, dtype=np.int64)
+        rs[RS_MASK], rs[RS_FULL] = 0, (1 << len(codec.layout.command_messages)) - 1
+        for i, name in enumerate(codec.layout.command_messages):
+            rs[RS_SLOT + fs[name].mi] = i
+            rs[RS_SLOT + nm + fs[name].mi] = fs[name].signal_index["Counter"]
         # where codec.command_codes_into reads each axis's code: asked once, on raw values that
         # are their own flat index
         probe = np.arange(self.classifier.last_values.size, dtype=np.int64).reshape(self.classifier.last_values.shape)
@@ -130,6 +191,13 @@ class RigCoreBase(abc.ABC):
         rows, cols = np.divmod(flat, self.classifier.last_values.shape[1])
         self._cmd_rows = np.ascontiguousarray(rows, dtype=np.int64)
         self._cmd_cols = np.ascontiguousarray(cols, dtype=np.int64)
+        # rig_rx's int arrays in one Pack; the classifier keeps its state in the pack's views
+        clf = self.classifier
+        pk = Pack([clf.lay, clf.glob, clf.st, clf.cnt, rs, self._cmd_rows, self._cmd_cols], dtype=np.int64)
+        self._rb, self._rt = pk.buf, pk.tab
+        clf.use_state(pk.views[2], pk.views[3])
+        self._rs = pk.views[4]
+        self._fast = not clf._fallback          # one kernel per frame unless a message is on the cantools path
 
     def reserve(self, n_periods: int) -> None:
         """Preallocate the truth record for n_periods (the loops know their length)."""
@@ -167,7 +235,22 @@ class RigCoreBase(abc.ABC):
 
     def handle(self, msg) -> bool:
         """Take one received frame. True when a complete command set for this period arrived."""
-        cls, mi = self.classifier.classify_frame(msg.arbitration_id, msg.data)
+        clf = self.classifier
+        late_ok = self.clock is not None and not self.got_command
+        if self._fast:
+            mi = clf.index.get(msg.arbitration_id, -1)
+            r = rig_rx(mi, msg.data, -1, self._rb, self._rt, clf.flt, self.k, late_ok, self.latest)
+        else:
+            cls, mi = clf.classify_frame(msg.arbitration_id, msg.data)
+            r = rig_rx(mi, msg.data, cls, self._rb, self._rt, clf.flt, self.k, late_ok, self.latest)
+        cls = r & RX_CLASS
+        if r & RX_FIRST:
+            clf._first.append((mi, cls))
+        if r & RX_NOW:                          # the common frame: this period's command set complete
+            self.counts["ok"] += 1
+            self._command_seen()
+            self.got_command = True
+            return True
         name = FRAME_CLASSES[cls]
         self.counts[name] = self.counts.get(name, 0) + 1
         if cls != 0:
@@ -195,37 +278,22 @@ class RigCoreBase(abc.ABC):
         if mi == self._ctrl_status_mi:
             self.controller_state = int(vals[self._ctrl_state_col])
             return False
-        slot = self._cmd_slot.get(mi)
-        if slot is None:
+        if not r & RX_SET:                      # not a command message, or its set not complete
             return False
-        counter = int(vals[self._cmd_counter_col[mi]])
-        if self._cmd_counter is not None and counter != self._cmd_counter:
-            self._cmd_mask = 0
-        self._cmd_counter = counter
-        self._cmd_mask |= 1 << slot
-        if self._cmd_mask != self._cmd_full:
+        if r & RX_LATE:
+            # real time: the answer to the previous period's sensors, come after its
+            # boundary. It is still the newest command there is: applied from the next
+            # boundary (delay 2 for that period) unless this period's own answer comes
+            # first; discarding it would hold an older one, and a run of late answers
+            # would then leave the loop open (measured: docs/safety.md). The period
+            # still counts as missed. rig_rx put its codes in `latest`.
+            self._command_seen()
+            self.counts["late_command"] += 1
             return False
-        self._cmd_mask, self._cmd_counter = 0, None
-        if counter != (self.k & 0xF):
-            if self.clock is not None and counter == ((self.k - 1) & 0xF) and not self.got_command:
-                # real time: the answer to the previous period's sensors, come after its
-                # boundary. It is still the newest command there is: applied from the next
-                # boundary (delay 2 for that period) unless this period's own answer comes
-                # first; discarding it would hold an older one, and a run of late answers
-                # would then leave the loop open (measured: docs/safety.md). The period
-                # still counts as missed.
-                self._command_seen()
-                gather_codes(self.classifier.last_values, self._cmd_rows, self._cmd_cols, self.latest)
-                self.counts["late_command"] += 1
-                return False
-            # two or more periods old: never applied, and it does not restart the command
-            # watchdog (a controller only ever that late is alive but not in control)
-            self.counts["stale_command"] += 1
-            return False
-        self._command_seen()
-        gather_codes(self.classifier.last_values, self._cmd_rows, self._cmd_cols, self.latest)
-        self.got_command = True
-        return True
+        # two or more periods old: never applied, and it does not restart the command
+        # watchdog (a controller only ever that late is alive but not in control)
+        self.counts["stale_command"] += 1
+        return False
 
     def _command_seen(self) -> None:
         """A command set that is applied (this period's, or the previous one's come late)
@@ -336,8 +404,20 @@ class RigCoreBase(abc.ABC):
 
 
 def _warm_up() -> None:
-    gather_codes(np.zeros((2, 3), dtype=np.int64), np.zeros(2, dtype=np.int64), np.ones(2, dtype=np.int64),
-                 np.zeros(2, dtype=np.int64))
+    """rig_rx on a real layout (the 2-link/4-motor codec): frames as bytearray (python-can)
+    and bytes (replay, tests), classified here and on the cantools path."""
+    from psfb_hil.drivers.channels import Amplifier, Encoder, LoadCell
+    from psfb_hil.drivers.tendon_rig import TendonRigCodec
+    codec = TendonRigCodec(2, 4, Encoder(), [LoadCell() for _ in range(4)], Amplifier())
+    clf = FrameClassifier(codec.frames)
+    nm = len(codec.frames.by_index)
+    rs = np.full(RS_SLOT + 2 * nm, -1, dtype=np.int64)
+    p = Pack([clf.lay, clf.glob, clf.st, clf.cnt, rs, np.zeros(4), np.zeros(4)], dtype=np.int64)
+    latest = np.zeros(4, dtype=int)
+    for j, f in enumerate(codec.command_messages(1, np.zeros(4, dtype=np.int64))):
+        mi = codec.frames.by_id[f.arbitration_id].mi
+        for data, pre in ((f.data, -1), (bytes(f.data), -1), (f.data, 0)):
+            rig_rx(mi, data, pre, p.buf, p.tab, clf.flt, 1, pre < 0, latest)
 
 
 register_warmup("rig core", _warm_up)
