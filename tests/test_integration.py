@@ -198,16 +198,16 @@ def test_the_law_is_given_one_measurement_whose_values_are_each_periods_recorded
     the recorded ones, period by period, and a period's frames received again (E2E:
     "repeated", not used) must leave the record as it was."""
     exp = load_experiment(CONFIG).with_overrides(controller="psfb", duration=0.3)
-    seen, ids = [], set()
+    seen, given = [], []
 
     def spy(t, meas):
-        ids.add(id(meas))
+        given.append(meas)                     # kept alive: a freed object's id could come back
         seen.append(np.concatenate([[t, meas.t], meas.q, meas.theta, meas.tension, meas.saturated]))
 
     _, ctrl = _lockstep(exp, spy)
     res, n = ctrl.results(), ctrl.n
     seen = np.array(seen)
-    assert len(ids) == 1 and len(seen) == len(res["t"]) == 300
+    assert all(m is given[0] for m in given) and len(seen) == len(res["t"]) == 300
     np.testing.assert_array_equal(seen[:, 0], res["t"])
     np.testing.assert_array_equal(seen[:, 1], res["t"])
     np.testing.assert_array_equal(seen[:, 2:2 + n], res["q"])
