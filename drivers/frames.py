@@ -48,7 +48,7 @@ from cantools.autosar.end_to_end import compute_profile2_crc
 
 from psfb_hil.drivers import codec_kernels as ck
 from psfb_hil.drivers.codes import check_dbc
-from psfb_hil.models.jit import kernel, register_warmup
+from psfb_hil.models.jit import Pack, kernel, register_warmup
 
 
 class Profile2Crc:
@@ -539,6 +539,15 @@ class FrameClassifier:
         for c in self._fallback:
             self.st[c.mi, ck.ST_PRE] = 1
         self._first: list[tuple[int, int]] = []            # (message, class) in order of first occurrence
+
+    def pack_state(self, *extra: np.ndarray) -> Pack:
+        """A models/jit.Pack (int64) of [the DBC's lay, glob, this classifier's st, cnt, *extra],
+        the order a node's frame kernel unpacks (hil/control_core.py rx_frame,
+        virtual_rig/rig_core.py rig_rx); this classifier keeps its state in the pack's views
+        from now on (use_state). `extra[i]` is `views[4 + i]` (a copy of it)."""
+        p = Pack([self.lay, self.glob, self.st, self.cnt, *extra], dtype=np.int64)
+        self.use_state(p.views[2], p.views[3])
+        return p
 
     def use_state(self, st: np.ndarray, cnt: np.ndarray) -> None:
         """Keep the state in `st` and the counts in `cnt` from now on: equal int64 arrays (a

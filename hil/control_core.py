@@ -41,7 +41,7 @@ def rx_frame(mi, data, ib, it, flt, si, sf, now, k, mark):
     counted, an ok frame fed with its alive counter, which goes to ast[A_COUNTER]; the frame's
     error count to ast[A_BAD]). mi: message index, -1 for an unknown (or ignored) id.
 
-    The int arrays come as one models/jit.Pack (ib, it; ControllerCoreBase._rx_pack): the
+    The int arrays come as one models/jit.Pack (ib, it; FrameClassifier.pack_state): the
     DBC's lay and glob, the classifier's st and cnt, the assembler's ast, the supervisor's
     slot of each message; the classifier and the assembler keep their state in its views."""
     lay, glob, st, cnt = cube(ib, it, 0), vec(ib, it, 1), mat(ib, it, 2), vec(ib, it, 3)
@@ -211,9 +211,8 @@ class ControllerCoreBase(abc.ABC):
         """rx_frame's int arrays in one Pack (two arguments instead of six, per frame): the
         classifier and the assembler keep their state in its views from now on."""
         clf, asm = self.classifier, self.assembler
-        p = Pack([clf.lay, clf.glob, clf.st, clf.cnt, asm.st, sup_slot], dtype=np.int64)
+        p = clf.pack_state(asm.st, sup_slot)
         self._rb, self._rt = p.buf, p.tab
-        clf.use_state(p.views[2], p.views[3])
         asm.use_state(p.views[4])
         asm.bind(clf)
         self._ast, self._sup_slot = asm.st, p.views[5]
@@ -622,7 +621,7 @@ def _warm_up() -> None:
     sup = Supervisor(SupervisionSettings(), Limits(position_range=[(-1.0, 1.0)] * 2), 0.001,
                      sensor_cycles(codec, 0.001), timeouts_active=True)
     slots = np.array([sup.slot(c.name) for c in codec.frames.by_index], dtype=np.int64)
-    p = Pack([clf.lay, clf.glob, clf.st, clf.cnt, asm.st, slots], dtype=np.int64)
+    p = clf.pack_state(asm.st, slots)
     for j, f in enumerate(codec.sensor_messages(1, np.zeros(2), np.zeros(4), np.ones(4))):
         mi = codec.frames.by_id[f.arbitration_id].mi
         data = f.data if j % 2 == 0 else bytes(f.data)

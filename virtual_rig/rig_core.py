@@ -22,7 +22,7 @@ from psfb_hil.drivers.frames import FRAME_CLASSES, FrameClassifier
 from psfb_hil.drivers.codes import RigState
 from psfb_hil.models.errors import ConfigError
 from psfb_hil.drivers import codec_kernels as ck
-from psfb_hil.models.jit import Pack, cube, kernel, mat, register_warmup, vec
+from psfb_hil.models.jit import cube, kernel, mat, register_warmup, vec
 from psfb_hil.virtual_rig.injection import RigInjector
 
 RIG_STATES = {s.name: int(s) for s in RigState}            # RIG_Status.State by name (drivers/codes.py)
@@ -49,7 +49,7 @@ def rig_rx(mi, data, pre, ib, it, flt, k, late_ok, latest):
     Both cases are in this one kernel so that the late case loads no kernel of its own in
     the loop (a first call, even from the cache, stalls the rig by ~3 ms: measured, hil faults).
 
-    The int arrays come as one models/jit.Pack (built in RigCoreBase.__init__): the DBC's lay
+    The int arrays come as one models/jit.Pack (FrameClassifier.pack_state): the DBC's lay
     and glob, the classifier's st and cnt, the set state rs (RS_*), the rows and columns of
     each axis's code in the classifier's last accepted values."""
     lay, glob, st, cnt = cube(ib, it, 0), vec(ib, it, 1), mat(ib, it, 2), vec(ib, it, 3)
@@ -193,9 +193,8 @@ class RigCoreBase(abc.ABC):
         self._cmd_cols = np.ascontiguousarray(cols, dtype=np.int64)
         # rig_rx's int arrays in one Pack; the classifier keeps its state in the pack's views
         clf = self.classifier
-        pk = Pack([clf.lay, clf.glob, clf.st, clf.cnt, rs, self._cmd_rows, self._cmd_cols], dtype=np.int64)
+        pk = clf.pack_state(rs, self._cmd_rows, self._cmd_cols)
         self._rb, self._rt = pk.buf, pk.tab
-        clf.use_state(pk.views[2], pk.views[3])
         self._rs = pk.views[4]
         self._fast = not clf._fallback          # one kernel per frame unless a message is on the cantools path
 
@@ -412,9 +411,9 @@ def _warm_up() -> None:
     clf = FrameClassifier(codec.frames)
     nm = len(codec.frames.by_index)
     rs = np.full(RS_SLOT + 2 * nm, -1, dtype=np.int64)
-    p = Pack([clf.lay, clf.glob, clf.st, clf.cnt, rs, np.zeros(4), np.zeros(4)], dtype=np.int64)
+    p = clf.pack_state(rs, np.zeros(4), np.zeros(4))
     latest = np.zeros(4, dtype=int)
-    for j, f in enumerate(codec.command_messages(1, np.zeros(4, dtype=np.int64))):
+    for f in codec.command_messages(1, np.zeros(4, dtype=np.int64)):
         mi = codec.frames.by_id[f.arbitration_id].mi
         for data, pre in ((f.data, -1), (bytes(f.data), -1), (f.data, 0)):
             rig_rx(mi, data, pre, p.buf, p.tab, clf.flt, 1, pre < 0, latest)
