@@ -2,6 +2,10 @@
 
     python benchmarks/offline_sim.py [--law pid] [--duration 20] [--config tendon-2link-4motor]
                                      [--processes pid,psfb] [--no-accuracy] [--reference] [--repeat 5]
+    python benchmarks/offline_sim.py --config maglev-zd1 --law maglev-psfb --processes maglev-psfb
+
+A maglev config gives figures 1-3 (the plant's RK4 alone and the accuracy figure are the tendon
+plant's; tests/test_maglev.py checks the maglev's RK4 against solve_ivp).
 
 Speed, three figures:
   1. `hil.offline.run_offline` itself (the loop `hil sim` runs: rig and controller cores, every
@@ -161,6 +165,7 @@ def main() -> int:
     if args.loop_only:
         print(f"LOOP_US_PER_PERIOD {1e6 * wall / N:.3f}")
         return 0
+    tendon = exp.kind.name == "tendon"
     print(f"offline {exp.name} / {exp.law}, {exp.run.duration_s:g} s at {1 / exp.run.period_s:g} Hz, "
           f"RK4 x {rig.p.substeps} per period{'' if JIT_ENABLED else ' (NUMBA_DISABLE_JIT: interpreted)'}")
     print(f"  first run_offline of the process ({n_periods(first_exp)} "
@@ -175,10 +180,11 @@ def main() -> int:
     for k, v in split.items():
         print(f"    {k:<40} {v:7.2f} s  {1e6 * v / N:7.1f} us/period")
     truth = rig.truth()
-    tau = truth["tau_applied"]
-    x_end = np.concatenate([truth["q"][-1], truth["qd"][-1], truth["theta"][-1], truth["theta_d"][-1]])
-    print(f"      {'of which the plant RK4 period alone':<38} {plant_step_us(exp, x_end, tau[-1]):7.1f} us "
-          f"(TendonPlant.step median, timed apart)")
+    if tendon:
+        tau = truth["tau_applied"]
+        x_end = np.concatenate([truth["q"][-1], truth["qd"][-1], truth["theta"][-1], truth["theta_d"][-1]])
+        print(f"      {'of which the plant RK4 period alone':<38} {plant_step_us(exp, x_end, tau[-1]):7.1f} us "
+              f"(TendonPlant.step median, timed apart)")
     if args.reference:
         ref = reference(args)
         if ref is not None:
@@ -194,7 +200,7 @@ def main() -> int:
               f"difference {d:.2f} s = {60 / d:.1f}x real time (goal <= 2 s, 30x): {'ok' if d <= 2 else 'MISSED'}; "
               f"CPU {c61:.2f} - {c1:.2f} = {dc:.2f} s ({60 / dc:.1f}x); the median of {len(pairs)} pairs, "
               f"each (s): " + " ".join(f"{x:.2f}" for x in diffs) + f"; within 2 s: {met} of {len(pairs)}")
-    if args.no_accuracy:
+    if args.no_accuracy or not tendon:
         return 0
     ref_plant = TendonPlant(exp.rig_params())
     from scipy.integrate import solve_ivp

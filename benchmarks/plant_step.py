@@ -98,14 +98,14 @@ def main(argv=None):
     meas = [(k * T, MaglevMeasurement(t=k * T, z=0.0175 + 1e-5 * rng.standard_normal(), i_c=0.01 * k % 1.0))
             for k in range(args.periods + 500)]
     lstep = law.step
-    rows.append(("maglev-psfb law step (sampled, terms dict)", time_calls(lstep, meas)))
+    rows.append(("maglev-psfb law step (sampled)", time_calls(lstep, meas)))
     ref = {}
     if args.reference:
         n = args.reference_periods + 500
         with interpreted(tendon_mod, maglev_mod, maglev_model, law_mod):
             ref[tlabel] = time_calls(tstep, targs[:n])
             ref[mlabel] = time_calls(mstep, margs[:n])
-            ref["maglev-psfb law step (sampled, terms dict)"] = time_calls(lstep, meas[:n])
+            ref["maglev-psfb law step (sampled)"] = time_calls(lstep, meas[:n])
     print(f"one period, us ({args.periods} timed calls each" +
           (f"; reference: {args.reference_periods} calls, same kernels uncompiled)" if ref else ")"))
     head = f"{'':52s} {'median':>8s} {'p99':>8s}"

@@ -55,7 +55,7 @@ change the model's estimates on a copy of the law).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -80,8 +80,20 @@ class MaglevMeasurement:
 
 @dataclass
 class MaglevCommand:
+    """The sampled law's answer: v and the law's whole output row `out` (TERMS, then FLAGS).
+    The law keeps one command and one row and rewrites both each period (no per-period
+    object or dict, issue 16): read them before its next step, or copy."""
+
     v: float                  # coil voltage [V]
-    terms: dict = field(default_factory=dict)
+    out: np.ndarray           # the law's output row (TERMS, FLAGS)
+
+    @property
+    def terms(self) -> dict:
+        """Every term of the period by name (TERMS; ud_clipped as a bool), built on demand."""
+        vals = self.out.tolist()
+        terms = dict(zip(TERMS, vals))
+        terms["ud_clipped"] = vals[len(TERMS) - 1] != 0.0
+        return terms
 
 
 @dataclass
@@ -236,6 +248,7 @@ class MaglevPSFB:
         self.p = 0.0
         self._counts = np.zeros(len(FLAGS), dtype=np.int64)
         self._out = np.zeros(N_OUT)
+        self._cmd = MaglevCommand(0.0, self._out)          # step's one answer (MaglevCommand)
         self._par = self.parameters()
 
     @property
@@ -292,10 +305,9 @@ class MaglevPSFB:
         out = self._out
         self.p = maglev_psfb_step(float(t), float(meas.z), float(meas.i_c), float(self.p), self._par, out,
                                   self._counts)
-        vals = out.tolist()
-        terms = dict(zip(TERMS, vals))
-        terms["ud_clipped"] = vals[11] != 0.0
-        return MaglevCommand(v=vals[0], terms=terms)
+        cmd = self._cmd
+        cmd.v = float(out[0])
+        return cmd
 
 
 def make_maglev_controller(name: str, model: MaglevModel, gains: dict, trajectory: GapTrajectory,

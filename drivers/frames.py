@@ -33,6 +33,7 @@ the nodes use the array calls (`encode_into`, `classify_frame`).
 """
 from __future__ import annotations
 
+import inspect
 import sys
 from dataclasses import dataclass
 from functools import lru_cache
@@ -49,6 +50,50 @@ from cantools.autosar.end_to_end import compute_profile2_crc
 from psfb_hil.drivers import codec_kernels as ck
 from psfb_hil.drivers.codes import check_dbc
 from psfb_hil.models.jit import Pack, kernel, register_warmup
+
+
+# can.Message's parameters in python-can 4.x's order: the per-period frames are built with
+# positional arguments when the installed python-can has this order, with keywords otherwise
+# (measured 2026-12-24, a 3-frame list: 0.36 us a frame positional from a payload view, 0.56
+# with keywords from the view, 1.0 with keywords from a bytearray of a numpy row slice, the
+# code before 6b5b02d)
+_MESSAGE_ORDER = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
+                  "dlc", "data", "is_fd", "is_rx", "bitrate_switch")
+MESSAGE_POSITIONAL = tuple(inspect.signature(can.Message.__init__).parameters)[1:12] == _MESSAGE_ORDER
+
+
+def frames_from(specs, channel) -> list[can.Message]:
+    """One can.Message per (frame id, is FD, memoryview of its payload) of `specs`, the payload
+    copied into the bytearray the Message keeps."""
+    M = can.Message
+    if MESSAGE_POSITIONAL:
+        return [M(0.0, i, False, False, False, channel, None, bytearray(v), fd, True, fd) for i, fd, v in specs]
+    return [M(arbitration_id=i, is_extended_id=False, is_fd=fd, bitrate_switch=fd, data=bytearray(v),
+              channel=channel) for i, fd, v in specs]
+
+
+@kernel
+def wrap_bits(v, bits):
+    """v as a two's-complement integer of `bits` bits (the wire width of a counter)."""
+    half = np.int64(1) << (bits - 1)
+    return ((v + half) & ((np.int64(1) << bits) - 1)) - half
+
+
+@kernel
+def pack_channels(codes, wire_bits, n_wire, chan, raw, msgs, counter, out, lay, glob):
+    """codes[c] (the first n_wire of them wrapped to wire_bits) into raw[chan[c, 0], chan[c, 1]],
+    then every message msgs[j] packed into out[j] (alive counter `counter`). Returns 0 or
+    the pack error of the first message that failed."""
+    for c in range(codes.shape[0]):
+        v = codes[c]
+        if c < n_wire:
+            v = wrap_bits(v, wire_bits)
+        raw[chan[c, 0], chan[c, 1]] = v
+    for j in range(msgs.shape[0]):
+        r = ck.pack(msgs[j], raw[j], counter, out[j], lay, glob)
+        if r != 0:
+            return r
+    return 0
 
 
 class Profile2Crc:

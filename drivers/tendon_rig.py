@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
-import inspect
 import math
 
 import can
@@ -16,7 +15,7 @@ import numpy as np
 
 from psfb_hil.drivers.channels import Amplifier, Encoder, LoadCell
 from psfb_hil.drivers import codec_kernels as ck
-from psfb_hil.drivers.frames import FrameSet, SetAssembler
+from psfb_hil.drivers.frames import FrameSet, SetAssembler, frames_from, pack_channels, wrap_bits
 from psfb_hil.models.jit import Pack, cube, kernel, mat, register_warmup, vec
 
 DBC_NAME = "tendon_rig"
@@ -24,26 +23,6 @@ MAX_LINKS = 2
 MAX_MOTORS = 6
 
 FD_DBC_NAME = "tendon_rig_fd"
-
-# can.Message's parameters in python-can 4.x's order: the per-period frames are built with
-# positional arguments when the installed python-can has this order, with keywords otherwise
-# (measured 2026-12-24, a 3-frame list: 0.36 us a frame positional from a payload view, 0.56
-# with keywords from the view, 1.0 with keywords from a bytearray of a numpy row slice, the
-# code before 6b5b02d)
-_MESSAGE_ORDER = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
-                  "dlc", "data", "is_fd", "is_rx", "bitrate_switch")
-MESSAGE_POSITIONAL = tuple(inspect.signature(can.Message.__init__).parameters)[1:12] == _MESSAGE_ORDER
-
-
-def frames_from(specs, channel) -> list[can.Message]:
-    """One can.Message per (frame id, is FD, memoryview of its payload) of `specs`, the payload
-    copied into the bytearray the Message keeps."""
-    M = can.Message
-    if MESSAGE_POSITIONAL:
-        return [M(0.0, i, False, False, False, channel, None, bytearray(v), fd, True, fd) for i, fd, v in specs]
-    return [M(arbitration_id=i, is_extended_id=False, is_fd=fd, bitrate_switch=fd, data=bytearray(v),
-              channel=channel) for i, fd, v in specs]
-
 
 def link_signals(n: int) -> list[str]:
     return [f"LinkCount_{i + 1}" for i in range(n)]
@@ -103,12 +82,6 @@ def _group(pairs, values) -> dict[str, dict]:
 
 
 @kernel
-def _wrap(v, bits):
-    half = np.int64(1) << (bits - 1)
-    return ((v + half) & ((np.int64(1) << bits) - 1)) - half
-
-
-@kernel
 def sensor_codes(q, th, ten, fpar, codes):
     """Rig side: link and motor counts (drivers/channels.py Encoder.counts, 32-bit counter)
     and load-cell codes (LoadCell.code) into codes[0:n+2m]; fpar = [cpr, gain_1..m,
@@ -120,7 +93,7 @@ def sensor_codes(q, th, ten, fpar, codes):
         x = np.floor(a * cpr / TWO_PI)
         if not np.isfinite(x):
             return False
-        codes[i] = _wrap(np.int64(x), 32)
+        codes[i] = wrap_bits(np.int64(x), 32)
     cmax = fpar[1 + 2 * m]
     for i in range(m):
         x = np.rint(fpar[1 + m + i] + ten[i] / fpar[1 + i])
@@ -129,23 +102,6 @@ def sensor_codes(q, th, ten, fpar, codes):
         c = min(max(x, 0.0), cmax)
         codes[n + m + i] = np.int64(c)
     return True
-
-
-@kernel
-def pack_channels(codes, wire_bits, n_wire, chan, raw, msgs, counter, out, lay, glob):
-    """codes[c] (the first n_wire of them wrapped to wire_bits) into raw[chan[c, 0], chan[c, 1]],
-    then every message msgs[j] packed into out[j] (alive counter `counter`). Returns 0 or
-    the pack error of the first message that failed."""
-    for c in range(codes.shape[0]):
-        v = codes[c]
-        if c < n_wire:
-            v = _wrap(v, wire_bits)
-        raw[chan[c, 0], chan[c, 1]] = v
-    for j in range(msgs.shape[0]):
-        r = ck.pack(msgs[j], raw[j], counter, out[j], lay, glob)
-        if r != 0:
-            return r
-    return 0
 
 
 # the rig side's int64 Pack (TendonRigCodec._sb, _stab): its entries
@@ -178,7 +134,7 @@ def sensor_values(vals, chan, unw, wire_bits, fpar, q, th, ten, sat):
             unw[i, 2] = w
             unw[i, 0] = 1
         else:
-            unw[i, 2] += _wrap(w - unw[i, 1], wire_bits)
+            unw[i, 2] += wrap_bits(w - unw[i, 1], wire_bits)
         unw[i, 1] = w
         r = (unw[i, 2] + 0.5) * TWO_PI / cpr
         if i < n:

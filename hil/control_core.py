@@ -15,9 +15,8 @@ from psfb_hil.controllers.base import Controller
 from psfb_hil.drivers.canio import new_transport_counts, transport_summary
 from psfb_hil.drivers import codec_kernels as ck
 from psfb_hil.drivers.frames import (A_BAD, A_COUNTER, A_OK, A_SLOT, FRAME_CLASSES, FrameClassifier,
-                                     RigCodec, feed_ok_kernel)
-from psfb_hil.drivers.tendon_rig import (SensorAssembler, TendonRigCodec, command_codes_kernel, pack_channels,
-                                         sensor_values)
+                                     RigCodec, feed_ok_kernel, pack_channels)
+from psfb_hil.drivers.tendon_rig import SensorAssembler, TendonRigCodec, command_codes_kernel, sensor_values
 from psfb_hil.drivers.codes import CtrlState
 from psfb_hil.models.validate import ConfigError
 from psfb_hil.hil.results import CoreSummary, LinkSummary, TendonSummary

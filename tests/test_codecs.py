@@ -143,12 +143,12 @@ def test_the_rigs_one_kernel_sensor_set_equals_its_step_by_step_path(config):
 @pytest.mark.parametrize("dbc", ["tendon_rig", "tendon_rig_fd"])
 @pytest.mark.parametrize("positional", [True, False])
 def test_period_frames_equal_the_dict_path_and_own_their_payload(dbc, positional, monkeypatch):
-    """The nodes' frames (drivers/tendon_rig.py frames_from: positional can.Message when
+    """The nodes' frames (drivers/frames.py frames_from: positional can.Message when
     python-can has the expected parameter order, keywords otherwise) equal, field by field,
     the frames of the dict path (encode_sensors / encode_command: cantools-checked codecs,
     keyword Messages), for sensor and command frames; each owns its payload (the next
     period's packing does not change a frame already handed out)."""
-    import psfb_hil.drivers.tendon_rig as tr
+    import psfb_hil.drivers.frames as tr
     assert tr.MESSAGE_POSITIONAL            # the installed python-can has the order the fast path expects
     monkeypatch.setattr(tr, "MESSAGE_POSITIONAL", positional)
     enc, cells, amp = Encoder(), [LoadCell() for _ in range(4)], Amplifier()

@@ -248,6 +248,80 @@ def test_watchdog_drops_the_voltage_and_the_body_leaves_the_set_point():
     assert st.values["WatchdogTripped"] == 1 and (st.values["AtMagnet"] or st.values["OnStop"])
 
 
+@pytest.mark.parametrize("dbc", ["maglev", "maglev_fd"])
+def test_compiled_sensor_frames_equal_the_python_channels(dbc):
+    """drivers/maglev.py sensor_frames_k (the rig's period) gives the frames of the dict path
+    (GapSensor.code, CurrentSensor.code, encode_sensors: cantools-checked codecs), field by
+    field, for phi below, inside and above the range, exact half-LSB ties and a saturated
+    current; a non-finite current goes to the Python channels, which raise as before."""
+    from psfb_hil.drivers.maglev import MaglevCodec
+    from test_codecs import _FRAME_FIELDS
+    g, c = GapSensor(), CurrentSensor()
+    codec = MaglevCodec(g, c, VoltageAmplifier(), 0.003, dbc=dbc)
+    assert codec.compiled and len(codec.sensor_messages(0, 0.01, 1.0)) == (1 if dbc == "maglev_fd" else 2)
+    rng = np.random.default_rng(3)
+    phis = list(rng.uniform(-0.002, 0.025, 300)) + [0.0, g.min_m, g.max_m, 0.0100002, 0.0100006, -1e9, np.inf,
+                                                    -np.inf, np.nan]
+    cur = list(rng.uniform(-30.0, 30.0, 300)) + [0.0, 0.0005, -0.0005, 0.0015, 25.0, 25.0004, 25.0006, -25.0006,
+                                                 1e12, 0.0]
+    for k, (phi, i_c) in enumerate(zip(phis, cur + [0.0] * len(phis))):
+        fast = codec.sensor_messages(k & 0xF, phi, i_c)
+        gc, gr = g.code(phi)
+        ic, sat = c.code(i_c)
+        ref = codec.encode_sensors(k & 0xF, gc, gr, ic, sat)
+        assert [{f: getattr(m, f) for f in _FRAME_FIELDS} for m in fast] == \
+            [{f: getattr(m, f) for f in _FRAME_FIELDS} for m in ref], (phi, i_c)
+        assert codec.sensor_codes.tolist() == [gc, gr, ic, int(sat)]
+    for bad in (np.nan, np.inf):
+        with pytest.raises((ValueError, OverflowError)):
+            codec.sensor_messages(0, 0.01, bad)
+
+
+def test_compiled_rig_period_equals_the_plants_python_formulas():
+    """virtual_rig/maglev_rig.py maglev_period_k: the truth row is the plant's force, L, B
+    and disturbance of models/maglev.py and maglev_plant.py at t_k, the voltage the
+    amplifier's (VoltageAmplifier.voltage, clamped and counted, 0 V when off), then one
+    MaglevPlant.step; and the rig's sensor frames equal its Python channels' frames of the
+    same state and noise draw (the counts of the flags alike)."""
+    from psfb_hil.virtual_rig.maglev_plant import Disturbance
+    exp = load_experiment("maglev-zd1")
+    rig = exp.make_rig_core()
+    rig.p.disturbance = Disturbance("sine", 3.0, 2.0, 0.0)
+    rig.plant = MaglevPlant(rig.p)                   # the plant's par reads the disturbance
+    ref = MaglevPlant(rig.p)
+    amp = rig.amp
+    rig.enabled[:] = True
+    for k, code in enumerate([0, 1500, -2000, 9700, -9800, 300, 300, 300]):
+        rig.applied[0] = code
+        rig.enabled[0] = k != 6
+        x0 = rig.plant.x.copy()
+        rig.integrate()
+        rig.k += 1
+        v, cl = amp.voltage(code)
+        on = k != 6
+        row = rig.truth()
+        z, zd, lam = x0
+        i = ref.current(x0)
+        want = [k * rig.T, z, zd, i - rig.p.i_pm_a, v if on else 0.0, force(z, i, ref.c), inductance(z, ref.c),
+                backemf_factor(z, i, ref.c), rig.p.disturbance(k * rig.T), float(on)]
+        assert [row[n][-1] for n in ("t", "z", "z_dot", "i_c", "v", "force", "L", "B", "disturbance")] == want[:9]
+        assert bool(row["amp_on"][-1]) == on and bool(rig.clamped[0]) == cl
+        ref.x = x0
+        ref.step(v if on else 0.0, rig.T)
+        assert np.array_equal(rig.plant.x, ref.x) and rig.plant.t == ref.t
+    assert rig.clamp_counts[0] == 2
+    # the sensor frames: the kernel's against the Python channels', the same draw
+    rig.plant.x = [rig.p.l_pm_m + 0.0203, 0.0, rig.plant.x[2] * 40.0]        # above the range, current saturated
+    for _ in range(3):
+        before = (rig.gap_out_of_range, rig.current_saturated)
+        fast = [bytes(m.data) for m in rig.sensor_frames()]
+        rig._noise_row -= 1
+        counts = (rig.gap_out_of_range, rig.current_saturated)
+        slow = [bytes(m.data) for m in rig._sensor_frames_py()]
+        assert fast == slow and counts == (before[0] + 1, before[1] + 1)
+        assert (rig.gap_out_of_range, rig.current_saturated) == (before[0] + 2, before[1] + 2)
+
+
 BAD = [
     ("rig_overrides", {"mechanics": {"mass_kg": -5}}, "mass_kg: must be > 0"),
     ("rig_overrides", {"stops": {"lower_gap_m": 0.002}}, "lower_gap_m"),
@@ -298,3 +372,43 @@ def test_lockstep_bus_run_equals_offline(tmp_path):
                         stdin=open(out / "frames.log"), capture_output=True, text=True, timeout=120)
     assert "RIG_GapSensor(" in r2.stdout and "CTRL_CoilVoltage(" in r2.stdout and "Unknown" not in r2.stdout
     assert math.isfinite(s["rms_error_m"])
+
+
+def test_controller_period_frames_rows_and_faults_equal_the_python_codec():
+    """The maglev controller core's period kernels (hil/rigs/maglev.py maglev_set_k,
+    maglev_answer_k): every command frame equals the Python codec's frame of the recorded
+    requested voltage (encode_command), every recorded voltage is the amplifier's for that
+    code; a law that returns NaN trips law_nonfinite with that value, and from then on the
+    rows are zero commands (v = 0, the set-point and e = z_d - z of the period, e_f NaN)."""
+    exp = load_experiment("maglev-zd1").with_overrides(duration=0.4)
+    rig, ctrl = exp.make_rig_core(), exp.make_controller_core()
+    law, codec = ctrl.law, ctrl.codec
+    step = law.step
+
+    def nan_after(t, meas):
+        cmd = step(t, meas)
+        if t >= 0.3 - 1e-9:
+            cmd.v = float("nan")
+        return cmd
+    law.step = nan_after
+    rig.handle(ctrl.enable_frame(True))
+    ctrl.sup.armed()
+    sent = []
+    for k in range(400):
+        for f in rig.sensor_frames():
+            for reply in ctrl.handle(f):
+                sent.append((k, bytes(reply.data), reply.arbitration_id))
+                rig.handle(reply)
+        rig.advance()
+    res = ctrl.results()
+    assert len(res["t"]) == len(sent) == 400
+    assert ctrl.sup.fault == "law_nonfinite" and "nan" in ctrl.sup.reason and ctrl.sup.fault_k == 300
+    for (k, data, fid), vreq, v, ef, zd, e, z in zip(sent, res["v_requested"], res["v"], res["e_f"], res["z_d"],
+                                                     res["e"], res["z"]):
+        frame = codec.encode_command(k & 0xF, vreq)[0][0]
+        assert (data, fid) == (bytes(frame.data), frame.arbitration_id)
+        assert v == codec.amp.voltage(codec.amp.code(vreq)[0])[0]
+        if k >= 300:
+            assert vreq == 0.0 and math.isnan(ef) and zd == law.traj.eval(k * exp.run.period_s)[0] and e == zd - z
+        else:
+            assert math.isfinite(ef) and vreq != 0.0

@@ -26,6 +26,7 @@ from psfb_hil.models.jit import cube, kernel, mat, register_warmup, vec
 from psfb_hil.virtual_rig.injection import RigInjector
 
 RIG_STATES = {s.name: int(s) for s in RigState}            # RIG_Status.State by name (drivers/codes.py)
+NOISE_BLOCK = 1024        # periods of sensor noise drawn at once (RigCoreBase._noise_index)
 
 
 # rig_rx's state (RigCoreBase._rs, int64): the command set being collected (mask of its
@@ -117,6 +118,8 @@ class RecordRows:
 
 
 class RigCoreBase(abc.ABC):
+    rng: np.random.Generator          # the rig kind's generator (sensor noise, noise_rows)
+
     def __init__(self, codec, period_s: float, delay_periods: int = 1,
                  watchdog_s: float = 0.05, lockstep: bool = True):
         self.codec = codec
@@ -222,6 +225,21 @@ class RigCoreBase(abc.ABC):
         return self.codec.message("RIG_Status", self.status_values(state), self._status_seq)
 
     # ------------------------------------------------------------------ frames in
+    def noise_rows(self, width: int) -> None:
+        """The sensor noise of this rig kind: `width` standard normal draws per period from
+        self.rng, drawn in blocks of NOISE_BLOCK periods (the same stream as `width` scalar
+        draws per period); _noise_index gives the period's row of self._noise."""
+        self._noise = np.zeros((0, int(width)))
+        self._noise_row = 0
+
+    def _noise_index(self) -> int:
+        """This period's row of the noise block (a new block drawn when used up)."""
+        if self._noise_row >= self._noise.shape[0]:
+            self._noise = self.rng.standard_normal((NOISE_BLOCK, self._noise.shape[1]))
+            self._noise_row = 0
+        self._noise_row += 1
+        return self._noise_row - 1
+
     def reject(self, name: str, frame_id: int) -> None:
         """A frame the node layer refused before the core saw it (SecOC: mac, replay, stale),
         counted and remembered like the E2E classes."""

@@ -25,13 +25,13 @@ from __future__ import annotations
 import numpy as np
 
 from psfb_hil.drivers.channels import Amplifier, Encoder, LoadCell
-from psfb_hil.drivers.tendon_rig import DBC_NAME, TendonRigCodec, frames_from, sensor_set_k
+from psfb_hil.drivers.frames import frames_from
+from psfb_hil.drivers.tendon_rig import DBC_NAME, TendonRigCodec, sensor_set_k
 from psfb_hil.models.jit import kernel, register_warmup
 from psfb_hil.virtual_rig.rig_core import RIG_STATES, RecordRows, RigCoreBase  # noqa: F401 - RIG_STATES re-exported
 from psfb_hil.virtual_rig.tendon_plant import (PLANAR_TWO_LINK, TendonPlant, TendonRigParams, tendon_rk4_k,
                                                tendon_tension_k)
 
-NOISE_BLOCK = 1024        # periods of load-cell noise drawn at once
 
 
 @kernel
@@ -126,8 +126,7 @@ class TendonRigCore(RigCoreBase):
         self._fbuf[_TAU + 3 * m:] = params.cell_noise
         self._apar = self._fbuf[:_TAU]
         self._noisy = self._fbuf[_TAU + m:_TAU + 2 * m]
-        self._noise = np.zeros((0, m))
-        self._noise_row = 0
+        self.noise_rows(m)                                  # one load-cell draw per tendon and period
         self.size = 2 * (n + m)
         self._rec = RecordRows(1 + self.size + 3 * m)
         x = self.plant.x            # the plant's own array, advanced in place (views stay valid)
@@ -138,14 +137,6 @@ class TendonRigCore(RigCoreBase):
         return self._xv
 
     # ------------------------------------------------------------------ frames out
-    def _noise_index(self) -> int:
-        """This period's row of the load-cell noise block (a new block drawn when used up)."""
-        if self._noise_row >= self._noise.shape[0]:
-            self._noise = self.rng.standard_normal((NOISE_BLOCK, self.p.m))
-            self._noise_row = 0
-        self._noise_row += 1
-        return self._noise_row - 1
-
     def _cell_readings(self) -> np.ndarray:
         """Tensions at t_k plus this period's load-cell noise (one row of the generator's block)."""
         row = self._noise_index()                # first: it may draw a new block into self._noise

@@ -21,12 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from psfb_hil.controllers.maglev import (MaglevMeasurement, MaglevModel)
-from psfb_hil.drivers.maglev import CurrentSensor, GapSensor, MaglevCodec, MaglevSensorAssembler, VoltageAmplifier
+from psfb_hil.controllers.maglev import (TERMS, MaglevMeasurement, MaglevModel)
+from psfb_hil.drivers.maglev import (S_CODES, CurrentSensor, GapSensor, MaglevCodec, MaglevSensorAssembler,
+                                     VoltageAmplifier, amp_voltage_k, pack_side_k, voltage_code_k)
 from psfb_hil.hil.control_core import ControllerCoreBase
 from psfb_hil.hil.results import MaglevSummary
 from psfb_hil.hil.rigs import MonitorView, RigKind
-from psfb_hil.hil.supervisor import Limits
+from psfb_hil.hil.supervisor import Limits, sup_measure
+from psfb_hil.models.jit import kernel, register_warmup, vec
 from psfb_hil.models.maglev import GapTrajectory
 from psfb_hil.models.validate import as_float, no_extra_keys, require
 
@@ -52,16 +54,69 @@ class MaglevHardware:
                                                    positive=True)))
 
 
+# maglev_set_k's period values (MaglevControllerCore._got): z [m], i_c [A], gap range flag, saturated
+G_Z, G_IC, G_RANGE, G_SAT = range(4)
+# the law's terms the record keeps (REC z_d, e, e_f, u_d, eta_u), as indices into its output row
+_LAW_TERMS = np.array([TERMS.index(k) for k in ("z_d", "e", "e_f", "u_d", "eta_u")], dtype=np.int64)
+
+
+@kernel
+def maglev_set_k(vals, cols, hp, got, measure, k, slack, lp):
+    """A complete maglev sensor set (the classifier's last accepted raw values `vals`): z =
+    gap code * LSB + l_pm (6.2), i_c = current code * LSB, the gap range and saturated flags
+    into got (G_*); then, if `measure`, the supervisor's limits on z (sup_measure: its code,
+    0 = fine). cols: the gap message, gap, range, the current message, current, saturated
+    columns; hp = [gap LSB, l_pm, current LSB]."""
+    got[G_Z] = vals[cols[0], cols[1]] * hp[0] + hp[1]
+    got[G_IC] = vals[cols[3], cols[4]] * hp[2]
+    got[G_RANGE] = vals[cols[0], cols[2]]
+    got[G_SAT] = vals[cols[3], cols[5]]
+    if measure:
+        return sup_measure(k, got[0:0], got[G_Z:G_Z + 1], True, slack, lp)
+    return 0
+
+
+@kernel
+def maglev_answer_k(t, v, terms, idx, check, got, rec, r, apar, ib, it, counter, out, clamp_counts):
+    """The period's answer: 1 (nothing done, nothing recorded) if `check` and v is not
+    finite; else the set-point code (VoltageAmplifier.code, the clamp counted), the command
+    frame packed into out (pack_side_k: ib, it is the codec's command Pack, drivers/maglev.py S_*),
+    and results row r = [t, z, z_d, e, e_f, i_c, u_d, eta_u, the voltage the amplifier will
+    output, v], the five terms terms[idx]. apar: VoltageAmplifier.kernel_par.
+    Returns 0, or 2 after a pack error (the caller packs by the Python codec)."""
+    if check and not np.isfinite(v):
+        return 1
+    code, cl = voltage_code_k(v, apar[0], apar[2])
+    vec(ib, it, S_CODES)[0] = code
+    clamp_counts[0] += cl
+    err = pack_side_k(ib, it, counter, out)
+    vout, _ = amp_voltage_k(code, apar[0], apar[1])
+    row = rec[r]
+    row[0], row[1], row[2], row[3], row[4] = t, got[G_Z], terms[idx[0]], terms[idx[1]], terms[idx[2]]
+    row[5], row[6], row[7], row[8], row[9] = got[G_IC], terms[idx[3]], terms[idx[4]], vout, v
+    return 2 if err != 0 else 0
+
+
 class MaglevControllerCore(ControllerCoreBase):
+    """The maglev's period: maglev_set_k (values and limits), the law's step on the core's one
+    measurement, maglev_answer_k (code, command frame, results row); no per-period object
+    but python-can's Message (issue 16)."""
+
     REC = ("t", "z", "z_d", "e", "e_f", "i_c", "u_d", "eta_u", "v", "v_requested")
 
     def __init__(self, law, codec: MaglevCodec, period_s: float, supervisor=None, step_limits=None):
         super().__init__(law, codec, MaglevSensorAssembler(codec), period_s, supervisor, step_limits)
-        self.clamp_counts = np.zeros(1, dtype=int)
+        self.clamp_counts = np.zeros(1, dtype=np.int64)
         self.gap_out_of_range = 0
         self._rec = np.zeros((0, len(self.REC)))          # one row per answered set, columns REC
-        self._pos = np.zeros(1)
-        self._got = (0.0, 0.0, 0, False)
+        self._got = np.zeros(4)                             # G_*: maglev_set_k's values of the period
+        self._cols = np.array(self.assembler._cols, dtype=np.int64)
+        self._hp = np.array([codec.gap.lsb_m, codec.l_pm, codec.current.lsb_a])
+        self._meas = MaglevMeasurement(t=0.0, z=0.0, i_c=0.0)    # the one measurement the law is given
+        self._mcode = 0
+        self.sup.slack_timers(0)
+        self._zero_terms = np.zeros(5)
+        self._zero_idx = np.arange(5, dtype=np.int64)
         self._grow()
 
     @property
@@ -78,42 +133,50 @@ class MaglevControllerCore(ControllerCoreBase):
         self._rec, self._cap = rec, cap
 
     def _convert(self, k: int, measure: bool, now: float) -> None:
-        self._got = self.assembler.values()          # the limits check is in _period (gap range first)
+        sup = self.sup
+        self._mcode = maglev_set_k(self.assembler.vals, self._cols, self._hp, self._got, measure, k, sup._slack,
+                                   sup._lp)
 
     def _period(self, counter: int, now: float):
-        z, i_c, gap_range, i_sat = self._got
+        z, i_c, gap_range, i_sat = self._got.tolist()
         t = self.k * self.T
-        self.gap_out_of_range += gap_range != 0
+        sup = self.sup
         if gap_range != 0:
-            self.sup.trip("position_range", f"gap sensor out of its range ({'below' if gap_range == 1 else 'above'})",
-                          now, self.k)
-        self._pos[0] = z
-        self.sup.measurement(self.k, now, position=self._pos, position_name="gap z [m]")
-        if self.sup.faulted:
+            self.gap_out_of_range += 1
+            sup.trip("position_range", f"gap sensor out of its range ({'below' if gap_range == 1 else 'above'})",
+                     now, self.k)
+        if self._mcode:
+            sup.measurement_result(self._mcode, self.k, now, (), self._got[G_Z:G_Z + 1], "gap z [m]")
+        if sup.faulted:
             return None
-        meas = MaglevMeasurement(t=t, z=z, i_c=i_c, gap_range=gap_range, i_saturated=i_sat)
+        meas = self._meas
+        meas.t, meas.z, meas.i_c, meas.gap_range, meas.i_saturated = t, z, i_c, int(gap_range), i_sat != 0.0
         if self.k == 0:
             self.law.reset(meas)
         cmd = self.law.step(t, meas)
-        if not self.sup.output([cmd.v], now, self.k):
-            return None
-        tm = cmd.terms
-        return self._answer(counter, z, i_c, float(cmd.v), tm["z_d"], tm["e"], tm["e_f"], tm["u_d"], tm["eta_u"])
+        return self._answer(counter, t, float(cmd.v), cmd.out, _LAW_TERMS, True, now)
 
     def _zero(self, counter: int) -> list:
-        z, i_c, _, _ = self._got
-        nan = float("nan")
-        zd = self.law.traj.eval(self.k * self.T)[0]
-        return self._answer(counter, z, i_c, 0.0, zd, zd - z, nan, nan, nan)
-
-    def _answer(self, counter: int, z: float, i_c: float, volts: float, z_d, e, e_f, u_d, eta_u) -> list:
         t = self.k * self.T
-        frames, code, clamped = self.codec.encode_command(counter, volts)
-        self.clamp_counts[0] += clamped
-        r = self._row
-        self._rec[r] = (t, z, z_d, e, e_f, i_c, u_d, eta_u, self.codec.amp.voltage(code)[0], volts)   # REC order
+        zd = self.law.traj.eval(t)[0]
+        zt = self._zero_terms
+        zt[0], zt[1], zt[2:] = zd, zd - self._got[G_Z], float("nan")
+        return self._answer(counter, t, 0.0, zt, self._zero_idx, False, 0.0)
+
+    def _answer(self, counter: int, t: float, volts: float, terms: np.ndarray, idx: np.ndarray, check: bool,
+                now: float):
+        """Code, command frame and results row (maglev_answer_k); None if the law's voltage was
+        not finite (the supervisor tripped)."""
+        r, c = self._row, self.codec
+        res = maglev_answer_k(t, volts, terms, idx, check, self._got, self._rec, r, c.amp_par, c._cb, c._ctab,
+                              counter, c.command_out, self.clamp_counts)
+        if res == 1:
+            self.sup.output_failed([volts], now, self.k)
+            return None
         self._row = r + 1
-        return frames
+        if res == 0:
+            return c.command_frames()
+        return [c.frames.message_raw(c._cmd, c._cmd_raw, counter, c.channel)]
 
     def results(self) -> dict[str, np.ndarray]:
         out = {k: self._rec[:self._row, j].copy() for j, k in enumerate(self.REC)}
@@ -363,3 +426,17 @@ class MaglevMonitorView(MonitorView):
         for y in (exp.hardware.amplifier.supply_v, -exp.hardware.amplifier.supply_v):
             f4.add_layout(Span(location=y, dimension="width", line_color=RED, line_dash="dotted"))
         return [f1, f2, f3, f4]
+
+
+def _warm_up() -> None:
+    """The core's period kernels on the maglev DBC's layout."""
+    codec = MaglevCodec(GapSensor(), CurrentSensor(), VoltageAmplifier(), 0.003)
+    fs = codec.frames
+    vals = np.zeros((len(fs.by_index), fs.cdb.maxsig), dtype=np.int64)
+    got, lp = np.zeros(4), np.zeros(16)
+    maglev_set_k(vals, np.zeros(6, dtype=np.int64), np.ones(3), got, True, 0, np.zeros(1, dtype=np.int64), lp)
+    maglev_answer_k(0.0, 1.0, np.zeros(15), _LAW_TERMS, True, got, np.zeros((1, 10)), 0, codec.amp_par, codec._cb,
+                    codec._ctab, 1, codec.command_out, np.zeros(1, dtype=np.int64))
+
+
+register_warmup("maglev controller core", _warm_up)
