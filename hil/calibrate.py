@@ -92,9 +92,14 @@ def extract_samples(frames, exp) -> dict:
 
     Frames are ordered by time stamp (stable: equal stamps keep the log's order; frames
     logged out of order are counted). A period's set is the frames of every sensor message
-    of the layout carrying the same alive counter within 8 of the log's slow (99th-percentile)
-    periods, at most 15 median ones (a stall of the logging node spreads a set's stamps);
-    a set that never completes is rejected as `missing_partner` (its frames are counted),
+    of the layout carrying the same alive counter, as long as fewer than 8 periods' worth of
+    other sensor frames (8 x the layout's sensor messages) came after its first frame: the
+    alive counter repeats after 16 periods of traffic, not after 16 periods of time, so a
+    set's expiry counts traffic. A pause of the sender between two frames of one set
+    (2026-12-25: a lock-step log whose rig was descheduled 100 ms between RIG_EncoderA and
+    RIG_EncoderB of one period, on a loaded machine) leaves the set whole, however long;
+    until then the set expired 8-15 ms after its first frame and that period was lost.
+    A set that never completes is rejected as `missing_partner` (its frames are counted),
     frames whose E2E CRC or length is wrong as `decode_error`. Unknown ids and frames of
     other messages (commands, status) are counted and skipped. Periods missing between two
     complete sets are counted (`gaps`, `missing_periods`): from the alive counters, and
@@ -128,11 +133,12 @@ def extract_samples(frames, exp) -> dict:
     # a long stall of a lock-step run is not a lost counter cycle: only a pause longer than
     # 16 of the log's slow (99th-percentile) periods can hide one
     slow = max(float(np.percentile(d_first, 99)) if len(t_first) > 2 else T, spacing)
-    # a set's frames may be spread by a stall of the logging node: 8 slow periods, but
-    # never 16 (the counter would repeat inside the window)
-    window = max(8 * max(T, spacing), min(8 * slow, 15 * max(T, spacing)))
+    # an open set expires after 8 periods' worth of other sensor frames (never 16: the
+    # counter would repeat inside that traffic); stalls of the sender do not count
+    window = 8 * len(needed)
     counts["log_period_s"] = spacing
-    open_sets: dict[int, tuple[dict, list]] = {}     # counter -> ({name: values}, stamps)
+    open_sets: dict[int, tuple[dict, list, int]] = {}   # counter -> ({name: values}, stamps, frames seen at open)
+    seen = 0                                              # sensor frames with a valid CRC so far
     complete: list[tuple[float, int, dict]] = []     # (time, counter, {name: values})
 
     def drop(counter):
@@ -154,7 +160,8 @@ def extract_samples(frames, exp) -> dict:
         if dec.status != "ok":
             counts["decode_error"][dec.status] = counts["decode_error"].get(dec.status, 0) + 1
             continue
-        for c in [c for c, (_, ts) in open_sets.items() if t - ts[0] > window]:
+        seen += 1
+        for c in [c for c, (_, _, at) in open_sets.items() if c != dec.counter and seen - at > window]:
             drop(c)
         entry = open_sets.get(dec.counter)
         if entry is not None and dec.name in entry[0]:
@@ -164,8 +171,8 @@ def extract_samples(frames, exp) -> dict:
             drop(dec.counter)                            # a new period with a wrapped counter
             entry = None
         if entry is None:
-            entry = open_sets[dec.counter] = ({}, [])
-        parts, ts = entry
+            entry = open_sets[dec.counter] = ({}, [], seen)
+        parts, ts, _ = entry
         parts[dec.name] = dec.values
         ts.append(t)
         if len(parts) == len(needed):

@@ -275,6 +275,29 @@ def test_extract_samples_regroups_interleaved_periods():
     assert np.allclose(smp["theta"][:, 0], [enc.to_rad(10 * k) for k in range(40)])
 
 
+def test_extract_samples_keeps_a_set_a_stalled_sender_spread_and_drops_one_missing_a_frame():
+    """A sender paused 100 ms between two frames of one set, nothing on the bus meanwhile (the
+    lock-step log of a loaded machine, 2026-12-25): the set is whole. A set whose last frame
+    was lost expires after 8 periods' worth of other sensor frames and is counted."""
+    exp = load_experiment(ALTERED)
+    codec = exp.controller_codec()
+    frames, t = [], 0.0
+    for k in range(40):
+        for j, msg in enumerate(codec.encode_sensors(k & 0xF, [k, -k], [10 * k, 0, 5, -5], [500, 600, 700, 800])):
+            if k == 20 and j == 2:
+                continue                               # lost: period 20 has no partner
+            t += 0.1 if (k == 12 and j == 1) else 0.0001
+            msg.timestamp = t
+            frames.append(msg)
+    smp = extract_samples(frames, exp)
+    c = smp["counts"]
+    assert c["complete_sets"] == 39 and c["missing_partner_sets"] == 1 and c["missing_partner_frames"] == 2
+    assert np.allclose(smp["q"][:, 0], [codec.encoder.to_rad(k) for k in range(40) if k != 20])
+    # the 100 ms stall is beyond 16 slow periods: counted as whole counter cycles (documented),
+    # the lost period 20 as one
+    assert c["missing_periods"] % 16 == 1
+
+
 @needs_netns
 def test_calibration_run_over_the_bus_and_calibrate(tmp_path):
     """The procedure as a user runs it: `hil run --controller calibrate` (rig and controller
