@@ -96,8 +96,9 @@ def extract_samples(frames, exp) -> dict:
     other sensor frames (8 x the layout's sensor messages) came after its first frame: the
     alive counter repeats after 16 periods of traffic, not after 16 periods of time, so a
     set's expiry counts traffic. A pause of the sender between two frames of one set
-    (2026-12-25: a lock-step log whose rig was descheduled 100 ms between RIG_EncoderA and
-    RIG_EncoderB of one period, on a loaded machine) leaves the set whole, however long;
+    (2026-12-25: a lock-step log of a loaded machine whose rig paused ~100 ms several times,
+    once most likely inside a set: 100.32 ms between a RIG_EncoderA and the RIG_EncoderB
+    after it) leaves the set whole, however long;
     until then the set expired 8-15 ms after its first frame and that period was lost.
     A set that never completes is rejected as `missing_partner` (its frames are counted),
     frames whose E2E CRC or length is wrong as `decode_error`. Unknown ids and frames of
