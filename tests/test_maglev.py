@@ -315,9 +315,8 @@ def test_compiled_rig_period_equals_the_plants_python_formulas():
     for _ in range(3):
         before = (rig.gap_out_of_range, rig.current_saturated)
         fast = [bytes(m.data) for m in rig.sensor_frames()]
-        rig._noise_row -= 1
         counts = (rig.gap_out_of_range, rig.current_saturated)
-        slow = [bytes(m.data) for m in rig._sensor_frames_py()]
+        slow = [bytes(m.data) for m in rig._sensor_frames_py(rig._noise_row - 1)]     # the same draw
         assert fast == slow and counts == (before[0] + 1, before[1] + 1)
         assert (rig.gap_out_of_range, rig.current_saturated) == (before[0] + 2, before[1] + 2)
 

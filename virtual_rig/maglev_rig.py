@@ -84,7 +84,6 @@ class MaglevRigCore(RigCoreBase):
         self.noise_rows(2)                                  # (gap, current) per period
         self._rec = RecordRows(len(REC))
         self._rpar = np.array([params.l_pm_m, params.gap_noise_m, params.current_noise_a])
-        self._vpar = self.amp.kernel_par()
 
     @property
     def gap_out_of_range(self) -> int:
@@ -98,22 +97,23 @@ class MaglevRigCore(RigCoreBase):
 
     def sensor_frames(self):
         c = self.codec
+        row = self._noise_index()               # this period's draw, whichever path takes it
         if not self.injector and c.compiled:
             # the common period: phi, i_c, noise, codes, payloads and counts in one kernel
-            row, pl = self._noise_index(), self.plant
+            pl = self.plant
             s = maglev_sensor_set_k(pl.x, pl.par, self._rpar, self._noise, row, c.spar, c._sb, c._stab,
                                     self.k & 0xF, c.sensor_out, self._counts)
             if s == 0:
                 return frames_from(c._sensor_specs, c.channel)
-            self._noise_row -= 1                # the Python path below takes the same draw
-        return self._sensor_frames_py()
+        return self._sensor_frames_py(row)
 
-    def _sensor_frames_py(self):
-        """The sensor frames by the Python channels and codec (an injector, a DBC not
-        compiled, or a non-finite current, for which CurrentSensor.code raises)."""
+    def _sensor_frames_py(self, row: int):
+        """The sensor frames by the Python channels and codec from noise row `row` (an
+        injector, a DBC not compiled, or a non-finite current, for which CurrentSensor.code
+        raises)."""
         p = self.p
         z = self.plant.x[0]
-        nz = self._noise[self._noise_index()]
+        nz = self._noise[row]
         n_gap, n_cur = float(nz[0]), float(nz[1])
         phi = z - p.l_pm_m + p.gap_noise_m * n_gap
         gcode, grange = self.gap_sensor.code(phi)
@@ -139,7 +139,7 @@ class MaglevRigCore(RigCoreBase):
             rec.grow()
         on = bool(self.enabled[0]) and not (self.watchdog_tripped or self.amp_fault)
         pl.t = maglev_period_k(pl.x, pl.t, pl.par, self.T, pl.substeps, self.k * self.T, self.applied[0], on,
-                               self._vpar, self.clamped, self.clamp_counts, rec.a, rec.n)
+                               self.codec.amp_par, self.clamped, self.clamp_counts, rec.a, rec.n)
         rec.n += 1
 
     def summary(self) -> dict:
