@@ -8,7 +8,8 @@ check), so the speed-up is a ratio of two runs of this script on the same machin
 
 Per DBC message of the rig's layout: MessageCodec.encode (raw signals -> bytes, E2E CRC)
 and decode (length, CRC check, signals), median and p99 in us; then per period: the rig's
-sensor set (plant tension, noise, counts, codes, frames) and the controller's whole answer
+sensor set (plant tension, noise, counts, codes, frames), the status and enable frames (every
+10 / 100 periods: made, and made + handled by the peer), and the controller's whole answer
 (decode of the sensor frames, supervision, law step, command encode; core.handle) for each
 law of --laws (pid and psfb: the issue 16 goal, p50 <= 40 us and p99 <= 100 us), each on the
 sensor frames of its own closed loop; and the E2E CRC
@@ -84,6 +85,12 @@ def main() -> int:
                 rig.handle(r)
         rig.advance()
     print(row("rig: sensor set of one period", timed(rig.sensor_frames, args.count)))
+    # the status and enable frames (every 10 / 100 periods) and their handling by the peer
+    print(row("rig: RIG_Status frame", timed(lambda: rig.status_frame("RUNNING"), args.count)))
+    print(row("controller: CTRL_Status frame", timed(lambda: ctrl.status_frame("RUNNING"), args.count)))
+    print(row("controller: CTRL_AmpEnable frame", timed(lambda: ctrl.enable_frame(True), args.count)))
+    print(row("RIG_Status made + controller handles", timed(lambda: ctrl.handle(rig.status_frame("RUNNING")), args.count)))
+    print(row("CTRL_Status made + rig handles", timed(lambda: rig.handle(ctrl.status_frame("RUNNING")), args.count)))
     goal = "goal p50 <= 40 us, p99 <= 100 us"
     for law_name in args.laws.split(","):
         rig_l, ctrl_l = make_cores(exp, law_name)

@@ -72,6 +72,29 @@ def frames_from(specs, channel) -> list[can.Message]:
               channel=channel) for i, fd, v in specs]
 
 
+class RawFrame:
+    """One message a node sends from raw values it sets in place, in signal order (the status
+    and enable frames, every 10 and 100 periods): `cols` maps a signal name to its index in
+    `raw`, `message(counter)` packs it (MessageCodec.encode_raw: the compiled codec, cantools
+    where the message is on its path) into a can.Message. No dict and no new array per frame:
+    the dict path (FrameSet.message) took 9-29 us a status frame, 2026-12-25. A signal a
+    caller never sets stays 0, as in FrameSet.message; Counter and CRC are filled by the pack."""
+
+    def __init__(self, frames: "FrameSet", name: str, channel: str | None):
+        self.codec = frames[name]
+        self.raw = np.zeros_like(self.codec.raw)
+        self.cols = self.codec.signal_index
+        self.channel = channel
+
+    def message(self, counter: int) -> can.Message:
+        c = self.codec
+        data = bytearray(c.encode_raw(self.raw, counter))
+        if MESSAGE_POSITIONAL:
+            return can.Message(0.0, c.frame_id, False, False, False, self.channel, None, data, c.is_fd, True, c.is_fd)
+        return can.Message(arbitration_id=c.frame_id, is_extended_id=False, is_fd=c.is_fd, bitrate_switch=c.is_fd,
+                           data=data, channel=self.channel)
+
+
 @kernel
 def wrap_bits(v, bits):
     """v as a two's-complement integer of `bits` bits (the wire width of a counter)."""
@@ -615,7 +638,7 @@ class FrameClassifier:
 
     @property
     def errors(self) -> int:
-        return int(self.cnt[1:7].sum())
+        return sum(self.cnt[1:7].tolist())     # 0.6 us against 2.6 for numpy sum (timeit, 2026-12-25)
 
     @property
     def by_message(self) -> dict:

@@ -15,7 +15,7 @@ from psfb_hil.controllers.base import Controller
 from psfb_hil.drivers.canio import new_transport_counts, transport_summary
 from psfb_hil.drivers import codec_kernels as ck
 from psfb_hil.drivers.frames import (A_BAD, A_COUNTER, A_OK, A_SLOT, FRAME_CLASSES, FrameClassifier,
-                                     RigCodec, feed_ok_kernel, pack_channels)
+                                     RawFrame, RigCodec, feed_ok_kernel, pack_channels)
 from psfb_hil.drivers.tendon_rig import SensorAssembler, TendonRigCodec, command_codes_kernel, sensor_values
 from psfb_hil.drivers.codes import CtrlState
 from psfb_hil.models.validate import ConfigError
@@ -199,6 +199,12 @@ class ControllerCoreBase(abc.ABC):
         # one Enabled_i / Enable_i per amplifier axis, as many as the DBC has (any rig kind)
         self._enabled_cols = [rs.signal_index[s] for s in fs.numbered("RIG_Status", "Enabled", codec.axes)]
         self._enable_signals = fs.numbered("CTRL_AmpEnable", "Enable", codec.axes)
+        # CTRL_Status and CTRL_AmpEnable from raw values set in place (no dict per frame)
+        self._status = RawFrame(fs, "CTRL_Status", codec.channel)
+        self._status_cols = tuple(self._status.cols[s] for s in ("State", "DeadlineMiss", "Fault", "RxErrors"))
+        self._enable = RawFrame(fs, "CTRL_AmpEnable", codec.channel)
+        self._enable_cols = [self._enable.cols[s] for s in self._enable_signals]
+        self._clear_col = self._enable.cols["ClearFault"]
         self._rig_vals: np.ndarray | None = None
         self._amps_on = True
         self._row = 0                     # results rows recorded (one per answered sensor set)
@@ -412,17 +418,21 @@ class ControllerCoreBase(abc.ABC):
         return self.sup.state if self.sup.faulted else node_state
 
     def status_frame(self, state: str, deadline_miss: bool = False):
-        return self.codec.message("CTRL_Status", {"State": CTRL_STATES[self.state_name(state)],
-                                                  "DeadlineMiss": int(deadline_miss),
-                                                  "Fault": FAULT_CODES[self.sup.fault],
-                                                  "RxErrors": min(255, self.classifier.errors)},
-                                  self._next("CTRL_Status"))
+        raw = self._status.raw
+        c_state, c_miss, c_fault, c_rx = self._status_cols
+        raw[c_state] = CTRL_STATES[self.state_name(state)]
+        raw[c_miss] = deadline_miss
+        raw[c_fault] = FAULT_CODES[self.sup.fault]
+        raw[c_rx] = min(255, self.classifier.errors)
+        return self._status.message(self._next("CTRL_Status"))
 
     def enable_frame(self, enable: bool, clear_fault: bool = False):
         on = enable and not self.sup.faulted
-        vals = {s: int(on) for s in self._enable_signals}
-        vals["ClearFault"] = int(clear_fault)
-        return self.codec.message("CTRL_AmpEnable", vals, self._next("CTRL_AmpEnable"))
+        raw = self._enable.raw
+        for c in self._enable_cols:
+            raw[c] = on
+        raw[self._clear_col] = clear_fault
+        return self._enable.message(self._next("CTRL_AmpEnable"))
 
     def stamp_bus(self, t_rx: float, t_ready: float) -> None:
         """The bus node's stamps of the row just answered (hil/timing.py): when its sensor set's

@@ -264,3 +264,69 @@ def test_the_controller_cores_frame_state_lives_in_its_one_pack():
         fresh.use_state(np.zeros_like(fresh.st) + 1, fresh.cnt.copy())
     with pytest.raises(ValueError, match="classifier counts"):
         fresh.use_state(fresh.st.copy(), fresh.cnt.astype(float))
+
+
+@pytest.mark.parametrize("config", ["tendon-2link-4motor", "tendon-2link-6tendon-fd", "maglev-zd1", "maglev-zd1-fd"])
+@pytest.mark.parametrize("positional", [True, False])
+def test_status_and_enable_frames_equal_the_dict_path(config, positional, monkeypatch):
+    """RIG_Status, CTRL_Status and CTRL_AmpEnable are packed from raw values set in place
+    (drivers/frames.py RawFrame): field by field the frames of the dict path (FrameSet.message
+    with every signal by name: the code before RawFrame, here as the reference), over states,
+    flags, per-axis enables and clamps, the SecOC nonce (FD DBCs) and the maglev's position
+    flags; every frame owns its payload."""
+    import psfb_hil.drivers.frames as fr
+    from psfb_hil.drivers.codes import CtrlState, RigState
+    from psfb_hil.hil.config import load_experiment
+    from psfb_hil.hil.supervisor import FAULT_CODES
+    monkeypatch.setattr(fr, "MESSAGE_POSITIONAL", positional)
+    exp = load_experiment(config)
+    rig, ctrl = exp.make_rig_core(), exp.make_controller_core()
+    fs, ch = rig.codec.frames, rig.codec.channel
+    rng = np.random.default_rng(3)
+
+    def fields(msg):
+        return {k: getattr(msg, k) for k in _FRAME_FIELDS}
+
+    def rig_ref(state, seq):
+        vals = {"State": int(RigState[state]), "Pacing": int(rig.lockstep), "WatchdogTripped": int(rig.watchdog_tripped),
+                "AmpFault": int(rig.amp_fault), "RxErrors": min(255, rig.classifier.errors)}
+        for i in range(rig.n_axes):
+            vals[f"Enabled_{i + 1}"] = int(rig.enabled[i])
+            vals[f"Clamped_{i + 1}"] = int(rig.clamped[i])
+        if "SessionNonce" in fs["RIG_Status"].signal_index:
+            vals["SessionNonce"] = rig.session_nonce
+        if hasattr(rig.plant, "at_magnet"):
+            vals.update({"AtMagnet": int(rig.plant.at_magnet()), "OnStop": int(rig.plant.on_stop())})
+        return fs.message("RIG_Status", vals, seq, ch)
+
+    kept = []
+    for j in range(40):
+        rig.lockstep = bool(j & 1)
+        rig.watchdog_tripped, rig.amp_fault = bool(j & 2), bool(j & 4)
+        rig.enabled[:] = rng.random(rig.enabled.shape) < 0.5
+        rig.clamped[:] = rng.random(rig.clamped.shape) < 0.5
+        rig.session_nonce = int(rng.integers(0, 2 ** 32))
+        if hasattr(rig.plant, "at_magnet"):
+            rig.plant.x[0] = rng.choice([rig.plant.x[0], 0.0, 1.0])
+        state = list(RigState)[j % len(RigState)].name
+        fast = rig.status_frame(state)
+        assert fields(fast) == fields(rig_ref(state, rig._status_seq))
+        kept.append((fast, bytes(fast.data)))
+
+        ctrl.sup.fault = list(FAULT_CODES)[j % len(FAULT_CODES)]
+        cstate = list(CtrlState)[j % len(CtrlState)].name
+        fast = ctrl.status_frame(cstate, bool(j & 8))
+        ref = fs.message("CTRL_Status", {"State": int(CtrlState[ctrl.state_name(cstate)]), "DeadlineMiss": int(bool(j & 8)),
+                                         "Fault": FAULT_CODES[ctrl.sup.fault],
+                                         "RxErrors": min(255, ctrl.classifier.errors)}, ctrl._seq["CTRL_Status"], ch)
+        assert fields(fast) == fields(ref)
+        kept.append((fast, bytes(fast.data)))
+        ctrl.sup.state = "FAULT" if j % 5 == 0 else "RUNNING"
+        fast = ctrl.enable_frame(bool(j & 1), bool(j & 2))
+        on = int(bool(j & 1) and not ctrl.sup.faulted)
+        vals = {f"Enable_{i + 1}": on for i in range(ctrl.codec.axes)}
+        vals["ClearFault"] = int(bool(j & 2))
+        assert fields(fast) == fields(fs.message("CTRL_AmpEnable", vals, ctrl._seq["CTRL_AmpEnable"], ch))
+        kept.append((fast, bytes(fast.data)))
+    assert all(bytes(m.data) == b for m, b in kept)
+    assert len({b for _, b in kept}) > 60                       # the cases differ on the wire

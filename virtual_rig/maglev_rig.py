@@ -127,10 +127,11 @@ class MaglevRigCore(RigCoreBase):
                                           lambda c: self.codec.encode_sensors(c, gcode, grange, icode, isat))
         return frames
 
-    def status_values(self, state: str) -> dict:
-        vals = super().status_values(state)
-        vals.update({"AtMagnet": int(self.plant.at_magnet()), "OnStop": int(self.plant.on_stop())})
-        return vals
+    def status_fill(self, state: str, raw: np.ndarray) -> None:
+        super().status_fill(state, raw)
+        cols = self._status.cols
+        raw[cols["AtMagnet"]] = self.plant.at_magnet()
+        raw[cols["OnStop"]] = self.plant.on_stop()
 
     def integrate(self) -> None:
         """The period in one kernel (maglev_period_k: amplifier, truth row, RK4)."""

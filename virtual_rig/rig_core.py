@@ -18,7 +18,7 @@ import numpy as np
 
 from psfb_hil.drivers.canio import new_transport_counts, transport_summary
 from psfb_hil.drivers.realtime import StallMeter, stall_tolerance
-from psfb_hil.drivers.frames import FRAME_CLASSES, FrameClassifier
+from psfb_hil.drivers.frames import FRAME_CLASSES, FrameClassifier, RawFrame
 from psfb_hil.drivers.codes import RigState
 from psfb_hil.models.errors import ConfigError
 from psfb_hil.drivers import codec_kernels as ck
@@ -180,6 +180,11 @@ class RigCoreBase(abc.ABC):
         self._clear_col = en.signal_index["ClearFault"]
         cs = fs["CTRL_Status"]
         self._ctrl_status_mi, self._ctrl_state_col = cs.mi, cs.signal_index["State"]
+        # RIG_Status from raw values set in place (status_fill): its columns, looked up once
+        self._status = RawFrame(fs, "RIG_Status", codec.channel)
+        sc = self._status.cols
+        self._status_cols = tuple(sc[s] for s in ("State", "Pacing", "WatchdogTripped", "AmpFault", "RxErrors"))
+        self._status_axis_cols = [(sc[en], sc[cl]) for en, cl in self._status_axes]
         nm = len(fs.by_index)
         rs = np.full(RS_SLOT + 2 * nm, -1, dtype=np.int64)
         rs[RS_MASK], rs[RS_FULL] = 0, (1 << len(codec.layout.command_messages)) - 1
@@ -208,21 +213,28 @@ class RigCoreBase(abc.ABC):
             rec.reserve(int(n_periods))
 
     # ------------------------------------------------------------------ frames out
-    def status_values(self, state: str) -> dict:
-        vals = {"State": RIG_STATES[state], "Pacing": int(self.lockstep),
-                "WatchdogTripped": int(self.watchdog_tripped), "AmpFault": int(self.amp_fault),
-                "RxErrors": min(255, self.classifier.errors)}
-        for i, (en, cl) in enumerate(self._status_axes):
-            vals[en] = int(self.enabled[i])
-            vals[cl] = int(self.clamped[i])
+    def status_fill(self, state: str, raw: np.ndarray) -> None:
+        """RIG_Status's raw values (signal order, RawFrame.cols) for `state`: the rig's state,
+        pacing, watchdog, amplifier fault, receive errors, per axis enabled and clamped, the
+        SecOC session nonce if the DBC has it. A rig kind adds its own signals."""
+        c_state, c_pacing, c_wd, c_amp, c_rx = self._status_cols
+        raw[c_state] = RIG_STATES[state]
+        raw[c_pacing] = self.lockstep
+        raw[c_wd] = self.watchdog_tripped
+        raw[c_amp] = self.amp_fault
+        raw[c_rx] = min(255, self.classifier.errors)
+        en, cl = self.enabled, self.clamped
+        for i, (ce, cc) in enumerate(self._status_axis_cols):
+            raw[ce] = en[i]
+            raw[cc] = cl[i]
         if self._has_nonce:
-            vals["SessionNonce"] = self.session_nonce
-        return vals
+            raw[self._status.cols["SessionNonce"]] = self.session_nonce
 
     def status_frame(self, state: str):
         """RIG_Status with its own alive counter (+1 per frame sent; receivers count gaps)."""
         self._status_seq = (self._status_seq + 1) & 0xF
-        return self.codec.message("RIG_Status", self.status_values(state), self._status_seq)
+        self.status_fill(state, self._status.raw)
+        return self._status.message(self._status_seq)
 
     # ------------------------------------------------------------------ frames in
     def noise_rows(self, width: int) -> None:
