@@ -8,7 +8,11 @@ real-time: period boundaries on the monotonic clock; at each boundary the sensor
            integrated under the held command (delay 1: the previous period's), then
            the node waits for the boundary taking this period's command, applied from
            the next boundary; a period without a command counts as missed, and
-           `watchdog_s` of misses latch zero current.
+           `watchdog_s` of misses latch zero current. RIG_Status (every 10 ms) goes out
+           once the period's command is in (or at the period's end without one), not
+           between the sensor frames and the command: on a CPU the two nodes share, a
+           frame there is time the controller's answer waits (docs/realtime.md §3, item 8).
+           In lock-step it follows the sensor frames.
 """
 from __future__ import annotations
 
@@ -147,6 +151,7 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
     k = 0
 
     stall = core.stall
+    status_due = [False]      # real time: this period's RIG_Status is still to be sent (poll)
 
     def poll(timeout):
         # <= 1 ms: the watchdog is checked in the wait, and a stall of this rig is seen
@@ -158,6 +163,10 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
                 core.check_watchdog()                  # nothing pending: silent for real
         if msg is not None and core.handle(msg):
             timing.command_recv[k] = time.monotonic()
+            if status_due[0]:
+                # the period's RIG_Status once its command is in: no peer waits on it now
+                link.send(core.status_frame("RUNNING"))
+                status_due[0] = False
         return msg
 
     if not lockstep:
@@ -187,7 +196,10 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
             link.send(frame)
         timing.sensor_sent[k] = time.monotonic()
         if k % status_every == 0:
-            link.send(core.status_frame("RUNNING"))
+            if lockstep:
+                link.send(core.status_frame("RUNNING"))
+            else:
+                status_due[0] = True                 # sent by poll once the command is in
         if lockstep:
             limit = time.monotonic() + lockstep_timeout_s
             while core.controller_state != CTRL_SAFE_STOP:
@@ -208,6 +220,9 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
             else:
                 stall.waiting(t0 + (k + 1) * T - time.monotonic())
                 sleep_until(t0 + (k + 1) * T, poll)
+            if status_due[0]:                        # no command this period: sent at its end
+                link.send(core.status_frame("RUNNING"))
+                status_due[0] = False
             core.close_period()
         if progress is not None and k % 1000 == 0:
             progress(k, n_periods)
