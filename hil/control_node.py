@@ -143,6 +143,20 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
     rig_status_id = core.codec.frames["RIG_Status"].frame_id
     sup = core.sup
     fault_announced = False
+    # CTRL_Status (every 10 ms) and CTRL_AmpEnable (every 100 ms) of a window are due from its
+    # first answer and go out when the rig's RIG_Status next arrives (the rig sends it once
+    # the period's command is in, virtual_rig/node.py), else after the next answer: never
+    # between a sensor set and its command, where on a shared CPU they delay the answer
+    status_due = enable_due = False
+
+    def send_due():
+        nonlocal status_due, enable_due
+        if status_due:
+            send(core.status_frame(run_state))
+        if enable_due:
+            send(core.enable_frame(not dry_run))
+        status_due = enable_due = False
+
     try:
         while True:
             if stop():
@@ -235,13 +249,15 @@ def run_controller(core: TendonControllerCore, bus: can.BusABC, *, duration_s: f
                 core.stamp_bus(t_rx, t_ready)
                 started = True
                 k = core.k
-                if k // status_every != last_k // status_every:
-                    send(core.status_frame(run_state))
-                if k // enable_every != last_k // enable_every and k > 0:
-                    send(core.enable_frame(not dry_run))
+                if status_due or enable_due:
+                    send_due()          # no RIG_Status came since the last window: now, a period late
+                status_due = k // status_every != last_k // status_every
+                enable_due = k // enable_every != last_k // enable_every and k > 0
                 if progress is not None and k // 1000 != last_k // 1000:
                     progress(k, total)
                 last_k = k
+            elif msg.arbitration_id == rig_status_id and (status_due or enable_due):
+                send_due()              # the rig has its command now: no one waits on these frames
             flush_log()
             if core.rig_done:
                 return "done"

@@ -176,3 +176,71 @@ def test_realtime_run_records_its_timing(tmp_path):
     assert (out / "timing.png").stat().st_size > 10_000
     res = np.load(out / "results.npz")
     assert len(res["t_sensor_rx"]) == len(res["t"]) == 300
+
+
+def _log_events(path) -> list[tuple[float, int, str]]:
+    """(time, id, T/R) of every line of a node's frame log (`(t) iface ID#DATA T|R`)."""
+    out = []
+    for line in path.read_text().splitlines():
+        ts, _, frame, direction = line.split()
+        out.append((float(ts.strip("()")), int(frame.split("#")[0], 16), direction))
+    return out
+
+
+def test_status_frames_go_out_when_no_peer_waits(tmp_path):
+    """Real time, rig and controller as two processes over a loopback hub, each with its frame
+    log (100 Hz: a status frame every period). The rig's RIG_Status of a period leaves after the
+    controller sent that period's command (virtual_rig/node.py), and the controller's
+    CTRL_Status after it received that RIG_Status (hil/control_node.py): neither sits between
+    a sensor set and its command (docs/realtime.md §3, items 8 and 9). A period whose command
+    came late takes the fallback (status at the period's end, or after the next answer): at
+    most 10 % of them here; in the order before the change, none."""
+    from psfb_hil.drivers.frames import FrameSet
+    from psfb_hil.hil.bus import LoopbackHub
+    fs = FrameSet("tendon_rig")
+    rig_st, ctrl_st, enable = (fs[n].frame_id for n in ("RIG_Status", "CTRL_Status", "CTRL_AmpEnable"))
+    cmd_ids = fs.ids_sent_by("CTRL") - {ctrl_st, enable}          # the amplifier command frames
+    sensor_ids = fs.ids_sent_by("RIG") - {rig_st}
+    path = tmp_path / "rt.yaml"
+    path.write_text(yaml.safe_dump({"base": str(CONFIG), "run": {"period_s": 0.01, "watchdog_s": 0.25,
+                                                                     "supervision": {"timeout_cycles": 25}},
+                                    "controller_overrides": {"limits": {"link_range_rad": [[-100, 100], [-100, 100]]}}}))
+    hub = LoopbackHub().start()
+    try:
+        common = ["--config", str(path), "--controller", "replay", "--duration", "2.0", "--pacing", "realtime",
+                  "--bus-json", json.dumps(hub.bus_cfg), "--out", str(tmp_path)]
+        ctrl = subprocess.Popen([sys.executable, "-m", "psfb_hil", "control", *common, "--no-plot",
+                                 "--log", str(tmp_path / "frames.log")], cwd=ROOT,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            rig = subprocess.run([sys.executable, "-m", "psfb_hil", "rig", *common, "--log",
+                                  str(tmp_path / "rig_frames.log")], cwd=ROOT, capture_output=True, text=True,
+                                 timeout=240)
+            _, ctrl_err = ctrl.communicate(timeout=60)
+        finally:
+            if ctrl.poll() is None:
+                ctrl.kill()
+                ctrl.wait()
+    finally:
+        hub.stop()
+    assert rig.returncode == 0, rig.stderr
+    assert ctrl.returncode == 0, ctrl_err
+    rig_log, ctrl_log = _log_events(tmp_path / "rig_frames.log"), _log_events(tmp_path / "frames.log")
+    commands = np.array([t for t, fid, d in ctrl_log if fid in cmd_ids and d == "T"])
+    sensors = np.array([t for t, fid, d in rig_log if fid in sensor_ids and d == "T"])
+    assert len(commands) >= 150 and len(sensors) >= 150
+    t0, t1 = commands[0], commands[-1]
+    # the rig: between a period's last sensor frame and its RIG_Status the controller sent a command
+    rig_status = np.array([t for t, fid, d in rig_log if fid == rig_st and d == "T" and t0 < t < t1])
+    last_sensor = sensors[np.searchsorted(sensors, rig_status) - 1]
+    after_command = np.searchsorted(commands, rig_status) > np.searchsorted(commands, last_sensor)
+    assert len(rig_status) >= 150 and after_command.mean() >= 0.9, (len(rig_status), after_command.mean())
+    # the controller: the frame before each CTRL_Status, of {its commands, RIG_Status}, is a RIG_Status
+    last, after_rig_status = None, []
+    for t, fid, d in sorted(ctrl_log):
+        if (fid in cmd_ids and d == "T") or (fid == rig_st and d == "R"):
+            last = fid
+        elif fid == ctrl_st and d == "T" and t0 < t < t1:
+            after_rig_status.append(last == rig_st)
+    assert len(after_rig_status) >= 150 and np.mean(after_rig_status) >= 0.9, \
+        (len(after_rig_status), np.mean(after_rig_status))
