@@ -81,18 +81,14 @@ class RawFrame:
     caller never sets stays 0, as in FrameSet.message; Counter and CRC are filled by the pack."""
 
     def __init__(self, frames: "FrameSet", name: str, channel: str | None):
+        self.frames = frames
         self.codec = frames[name]
         self.raw = np.zeros_like(self.codec.raw)
         self.cols = self.codec.signal_index
         self.channel = channel
 
     def message(self, counter: int) -> can.Message:
-        c = self.codec
-        data = bytearray(c.encode_raw(self.raw, counter))
-        if MESSAGE_POSITIONAL:
-            return can.Message(0.0, c.frame_id, False, False, False, self.channel, None, data, c.is_fd, True, c.is_fd)
-        return can.Message(arbitration_id=c.frame_id, is_extended_id=False, is_fd=c.is_fd, bitrate_switch=c.is_fd,
-                           data=data, channel=self.channel)
+        return self.frames.message_raw(self.codec, self.raw, counter, self.channel)
 
 
 @kernel
@@ -440,9 +436,9 @@ class FrameSet:
                            bitrate_switch=codec.is_fd, data=codec.encode(values, counter), channel=channel)
 
     def message_raw(self, codec: MessageCodec, raw: np.ndarray, counter: int, channel: str | None = None) -> can.Message:
-        """A frame from raw values in signal order (the nodes' path: no dict)."""
-        return can.Message(arbitration_id=codec.frame_id, is_extended_id=False, is_fd=codec.is_fd,
-                           bitrate_switch=codec.is_fd, data=codec.encode_raw(raw, counter), channel=channel)
+        """A frame from raw values in signal order (the nodes' path: no dict; built as
+        frames_from builds the per-period frames)."""
+        return frames_from(((codec.frame_id, codec.is_fd, codec.encode_raw(raw, counter)),), channel)[0]
 
     def decode(self, arbitration_id: int, data: bytes) -> Decoded | None:
         """None for an id the DBC does not define."""

@@ -179,12 +179,10 @@ def test_realtime_run_records_its_timing(tmp_path):
 
 
 def _log_events(path) -> list[tuple[float, int, str]]:
-    """(time, id, T/R) of every line of a node's frame log (`(t) iface ID#DATA T|R`)."""
-    out = []
-    for line in path.read_text().splitlines():
-        ts, _, frame, direction = line.split()
-        out.append((float(ts.strip("()")), int(frame.split("#")[0], 16), direction))
-    return out
+    """(time, id, T/R) of every frame of a node's frame log (hil/faults.py's reader)."""
+    from psfb_hil.hil.faults import _frames
+    return sorted([(t, fid, "T") for t, fid, _ in _frames(path, True)] +
+                  [(t, fid, "R") for t, fid, _ in _frames(path, False)])
 
 
 def test_status_frames_go_out_when_no_peer_waits(tmp_path):
@@ -237,7 +235,7 @@ def test_status_frames_go_out_when_no_peer_waits(tmp_path):
     assert len(rig_status) >= 150 and after_command.mean() >= 0.9, (len(rig_status), after_command.mean())
     # the controller: the frame before each CTRL_Status, of {its commands, RIG_Status}, is a RIG_Status
     last, after_rig_status = None, []
-    for t, fid, d in sorted(ctrl_log):
+    for t, fid, d in ctrl_log:
         if (fid in cmd_ids and d == "T") or (fid == rig_st and d == "R"):
             last = fid
         elif fid == ctrl_st and d == "T" and t0 < t < t1:

@@ -151,7 +151,11 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
     k = 0
 
     stall = core.stall
-    status_due = [False]      # real time: this period's RIG_Status is still to be sent (poll)
+    status_due = [False]      # this period's RIG_Status is still to be sent
+
+    def send_status():
+        link.send(core.status_frame("RUNNING"))
+        status_due[0] = False
 
     def poll(timeout):
         # <= 1 ms: the watchdog is checked in the wait, and a stall of this rig is seen
@@ -164,9 +168,7 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
         if msg is not None and core.handle(msg):
             timing.command_recv[k] = time.monotonic()
             if status_due[0]:
-                # the period's RIG_Status once its command is in: no peer waits on it now
-                link.send(core.status_frame("RUNNING"))
-                status_due[0] = False
+                send_status()           # the period's RIG_Status once its command is in: no peer waits on it now
         return msg
 
     if not lockstep:
@@ -195,11 +197,9 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
         for frame in core.sensor_frames():
             link.send(frame)
         timing.sensor_sent[k] = time.monotonic()
-        if k % status_every == 0:
-            if lockstep:
-                link.send(core.status_frame("RUNNING"))
-            else:
-                status_due[0] = True                 # sent by poll once the command is in
+        status_due[0] = k % status_every == 0
+        if status_due[0] and lockstep:
+            send_status()                        # real time: sent by poll once the command is in
         if lockstep:
             limit = time.monotonic() + lockstep_timeout_s
             while core.controller_state != CTRL_SAFE_STOP:
@@ -220,9 +220,8 @@ def run_rig(core: TendonRigCore, bus: can.BusABC, n_periods: int, *, lockstep: b
             else:
                 stall.waiting(t0 + (k + 1) * T - time.monotonic())
                 sleep_until(t0 + (k + 1) * T, poll)
-            if status_due[0]:                        # no command this period: sent at its end
-                link.send(core.status_frame("RUNNING"))
-                status_due[0] = False
+            if status_due[0]:
+                send_status()                    # no command this period: sent at its end
             core.close_period()
         if progress is not None and k % 1000 == 0:
             progress(k, n_periods)
